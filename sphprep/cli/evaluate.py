@@ -1,0 +1,144 @@
+"""``sphprep eval``: gamma (and its gradient) for a file of particle positions."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from ..errors import SphprepError
+from ..h5io import check_writable
+
+
+def read_particles(path: str, dataset: str | None) -> np.ndarray:
+    """(N, 3) positions from .npy, .csv/.txt (x y z per line, comma or blank separated) or .h5."""
+    p = Path(path)
+    if not p.exists():
+        raise SphprepError(f"particle file {p} does not exist")
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".npy":
+            x = np.load(p, allow_pickle=False)
+        elif suffix in (".csv", ".txt", ".xyz"):
+            text = p.read_text()
+            delim = "," if "," in text.split("\n", 1)[0] else None
+            x = np.loadtxt(p, delimiter=delim, ndmin=2, comments="#")
+        elif suffix in (".h5", ".hdf5"):
+            import h5py
+
+            if not h5py.is_hdf5(p):
+                raise SphprepError(f"{p} is not an HDF5 file")
+            with h5py.File(p, "r") as f:
+                names = [k for k in f if isinstance(f[k], h5py.Dataset)]
+                name = dataset or (names[0] if len(names) == 1 else None)
+                if name is None or name not in f:
+                    raise SphprepError(f"{p}: name the particle dataset with --dataset (found: {', '.join(names) or 'none'})")
+                x = f[name][()]
+        else:
+            raise SphprepError(f"unsupported particle file type {suffix!r}; use .npy, .csv, .txt or .h5")
+    except (ValueError, OSError) as exc:
+        raise SphprepError(f"cannot read particles from {p}: {exc}") from None
+    x = np.asarray(x)
+    if x.ndim != 2 or x.shape[1] != 3 or not np.issubdtype(x.dtype, np.number):
+        raise SphprepError(f"{p}: expected an (N, 3) array of positions, got shape {x.shape}")
+    return x
+
+
+def write_result(path: Path, gamma: np.ndarray, gradient: np.ndarray | None, force: bool) -> None:
+    """gamma (and gradient) to .npy ((N,) or (N, 4): gamma, dgamma/dx, dgamma/dy, dgamma/dz),
+    .csv (with a header) or .h5 (datasets gamma, gradient); written atomically."""
+    check_writable(path, force)
+    suffix = path.suffix.lower()
+    if suffix not in (".npy", ".csv", ".txt", ".h5", ".hdf5"):
+        raise SphprepError(f"unsupported output type {suffix!r}; use .npy, .csv or .h5")
+    table = gamma if gradient is None else np.column_stack([gamma, gradient])
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp{suffix}")
+    try:
+        if suffix == ".npy":
+            np.save(tmp, table)
+        elif suffix in (".csv", ".txt"):
+            header = "gamma" if gradient is None else "gamma,dgamma_dx,dgamma_dy,dgamma_dz"
+            np.savetxt(tmp, table.reshape(len(gamma), -1), delimiter=",", header=header, comments="", fmt="%.17g")
+        else:
+            import h5py
+
+            with h5py.File(tmp, "w") as f:
+                f["gamma"] = gamma
+                if gradient is not None:
+                    f["gradient"] = gradient
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+@click.command("eval")
+@click.argument("scene_file", metavar="SCENE.h5", type=click.Path(dir_okay=False))
+@click.argument("particles", metavar="PARTICLES", type=click.Path(dir_okay=False))
+@click.option("--tables", "tables_file", type=click.Path(dir_okay=False), default=None,
+              help="Tables file [default: the shipped generic tables for the scene's h].")
+@click.option("--h", "h", type=float, default=None, help="Support radius, when the scene was prepared without --h.")
+@click.option("--kernel", default=None, help="Kernel of the default tables [default: poly6].")
+@click.option("--dataset", default=None, help="Dataset holding the positions in an .h5 particle file.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+              help="Write gamma (and the gradient) to .npy, .csv or .h5.")
+@click.option("--gradient", is_flag=True, help="Also compute d gamma / d x.")
+@click.option("--reference", "compare", is_flag=True,
+              help="Also evaluate the exact per-triangle reference and print the error.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON summary object on stdout.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+def command(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force):
+    """Evaluate gamma (fluid fraction of each particle's kernel support) with Algorithm 1."""
+    from ..evaluator import Boundary
+    from ..scene import load_scene
+    from ..tables import load_tables
+
+    if output:
+        check_writable(output, force)
+    scene = load_scene(scene_file)
+    tables = load_tables(tables_file) if tables_file else None
+    x = read_particles(particles, dataset)
+    boundary = Boundary(scene, tables, h=h, kernel=kernel)
+    t0 = time.perf_counter()
+    result = boundary.evaluate(x, gradient=gradient, diagnostics=True)
+    seconds = time.perf_counter() - t0
+    diag = result.diagnostics
+    summary = {
+        "count": int(len(x)),
+        "gamma_min": float(result.gamma.min()) if len(x) else None,
+        "gamma_max": float(result.gamma.max()) if len(x) else None,
+        "near_boundary": int(np.count_nonzero(diag["planes"] > 0)),
+        "inside_solid": int(np.count_nonzero(diag["inside"])),
+        "clamped": int(np.count_nonzero(diag["clamped"])),
+        "seconds": seconds,
+        "h": boundary.h,
+        "kernel": boundary.kernel,
+    }
+    if compare:
+        from .. import reference
+
+        t1 = time.perf_counter()
+        exact = reference.gamma(scene, x, boundary.h, boundary.kernel)
+        err = np.abs(result.gamma - exact)
+        summary.update({"reference_seconds": time.perf_counter() - t1,
+                        "max_error": float(err.max()) if len(x) else 0.0,
+                        "rms_error": float(np.sqrt(np.mean(err**2))) if len(x) else 0.0,
+                        "p99_error": float(np.quantile(err, 0.99)) if len(x) else 0.0})
+    if output:
+        write_result(Path(output), result.gamma, result.gradient, force)
+    if as_json:
+        click.echo(json.dumps(summary))
+        return
+    click.echo(f"{summary['count']} particles, h = {summary['h']:g} ({summary['kernel']}): "
+               f"gamma in [{summary['gamma_min']:.6g}, {summary['gamma_max']:.6g}], "
+               f"{summary['near_boundary']} near a boundary, {summary['inside_solid']} inside the solid, "
+               f"{seconds:.3f} s ({len(x) / max(seconds, 1e-12):.3g} particles/s)")
+    if compare:
+        click.echo(f"error against the exact reference: max {summary['max_error']:.3g}, "
+                   f"p99 {summary['p99_error']:.3g}, RMS {summary['rms_error']:.3g} "
+                   f"(reference took {summary['reference_seconds']:.3f} s)")
+    if output:
+        click.echo(f"wrote {output}")
