@@ -70,6 +70,11 @@ def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
 
+def _apply(v, M):
+    """Rows of v mapped by the 3x3 matrix M (v @ M.T), without a BLAS call."""
+    return v[:, 0:1] * M[:, 0] + v[:, 1:2] * M[:, 1] + v[:, 2:3] * M[:, 2]
+
+
 # ------------------------------------------------------------------------------------------
 # The core sum (steps 2-4) and the sheet rule, over lists of (point, feature) pairs.
 # Facet pairs: fp_*; edge pairs: ep_* with ep_fa / ep_fb the facet ids of the edge's two sides.
@@ -314,7 +319,10 @@ class Boundary:
     """
 
     def __init__(self, scene, tables=None, *, h: float | None = None, kernel: str | None = None,
-                 blocks=None):
+                 blocks=None, threads: int | None = None):
+        import os
+
+        self.threads = int(threads) if threads else min(os.cpu_count() or 1, 4)
         if blocks is None:
             from .lookup import TableBlocks
             from .tables import check_compatible, default_tables
@@ -434,14 +442,16 @@ class Boundary:
             raise SphprepError(f"{int(bad.sum())} particle positions are NaN or inf (first at index "
                                f"{int(np.flatnonzero(bad)[0])}); remove or fix them before evaluating")
         R, t = self._rotation, self._translation
-        xb = (x - t) @ R  # body frame: R^T (x - t)
+        moved = not (np.array_equal(R, np.eye(3)) and not t.any())
+        # body frame: R^T (x - t); written out because a (N,3)@(3,3) BLAS call is slow here
+        xb = _apply(x - t, R.T) if moved else x
         n = len(xb)
         g = np.empty(n)
         gr = np.empty((n, 3)) if gradient else None
         diag = {"planes": np.empty(n, np.int32), "edges": np.empty(n, np.int32),
-                "vertices": np.empty(n, np.int32), "inside": np.empty(n, bool),
-                "clamped": np.empty(n, bool)} if diagnostics else None
-        for start in range(0, n, CHUNK):
+                "vertices": np.empty(n, np.int32), "inside": np.empty(n, bool)} if diagnostics else None
+
+        def run(start):
             sl = slice(start, min(start + CHUNK, n))
             gs, gg, dd = self._chunk(xb[sl], gradient, diagnostics)
             g[sl] = gs
@@ -450,11 +460,24 @@ class Boundary:
             if diagnostics:
                 for key, value in dd.items():
                     diag[key][sl] = value
+
+        starts = range(0, n, CHUNK)
+        if self.threads > 1 and n > CHUNK:
+            # numpy releases the GIL in its array kernels, so chunks overlap on several cores
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(self.threads) as pool:
+                list(pool.map(run, starts))
+        else:
+            for start in starts:
+                run(start)
         gamma = 1.0 - g
         clamped = (gamma < 0) | (gamma > 1)
         gamma = np.clip(gamma, 0.0, 1.0)
         if gradient:
-            gr = -(gr @ R.T)  # body -> world, and d gamma = -d gamma'
+            gr = -gr
+            if moved:
+                gr = _apply(gr, R)  # body -> world
         if diagnostics:
             diag["clamped"] = clamped
         return Result(gamma.astype(dtype, copy=False),
