@@ -1,0 +1,139 @@
+"""Generated test meshes whose facets, edges and vertices are known exactly.
+
+Every generator returns ``(vertices (V,3) float64, faces (F,3) int64)`` of a
+closed triangle mesh wound with normals pointing OUT of the enclosed volume
+(an obstacle's fluid normals).  Other test modules may import these.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _fan_polygon(indices):
+    """Triangles of a convex polygon given in counter-clockwise order (seen from its outward normal)."""
+    return [(indices[0], indices[k], indices[k + 1]) for k in range(1, len(indices) - 1)]
+
+
+def box(lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 1.0)):
+    """Axis-aligned box, 8 vertices and 12 triangles."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)  # index = x + 2y + 4z
+    v = lo + v * (hi - lo)
+    quads = [
+        (0, 2, 3, 1),  # z = lo, normal -z
+        (4, 5, 7, 6),  # z = hi, +z
+        (0, 1, 5, 4),  # y = lo, -y
+        (2, 6, 7, 3),  # y = hi, +y
+        (0, 4, 6, 2),  # x = lo, -x
+        (1, 3, 7, 5),  # x = hi, +x
+    ]
+    f = [t for q in quads for t in _fan_polygon(q)]
+    return v, np.array(f, dtype=np.int64)
+
+
+def prism(polygon_xy, height=1.0):
+    """Right prism over a simple polygon given counter-clockwise in the xy plane (z from 0 to height).
+
+    Caps are triangulated by ear clipping, so non-convex polygons (an L) work.
+    """
+    p = np.asarray(polygon_xy, float)
+    n = len(p)
+    v = np.vstack([np.column_stack([p, np.zeros(n)]), np.column_stack([p, np.full(n, height)])])
+    cap = _ear_clip(p)
+    f = [(c, b, a) for a, b, c in cap]  # bottom, normal -z
+    f += [(a + n, b + n, c + n) for a, b, c in cap]  # top, +z
+    for i in range(n):
+        j = (i + 1) % n
+        f += [(i, j, j + n), (i, j + n, i + n)]
+    return v, np.array(f, dtype=np.int64)
+
+
+def _ear_clip(p):
+    idx = list(range(len(p)))
+    tris = []
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    while len(idx) > 3:
+        for k in range(len(idx)):
+            a, b, c = idx[k - 1], idx[k], idx[(k + 1) % len(idx)]
+            if cross(p[a], p[b], p[c]) <= 0:
+                continue
+            inside = any(cross(p[a], p[b], p[q]) >= 0 and cross(p[b], p[c], p[q]) >= 0 and cross(p[c], p[a], p[q]) >= 0
+                         for q in idx if q not in (a, b, c))
+            if not inside:
+                tris.append((a, b, c))
+                idx.pop(k)
+                break
+        else:  # pragma: no cover - only for invalid polygons
+            raise ValueError("polygon is not simple")
+    tris.append(tuple(idx))
+    return tris
+
+
+def l_prism(height=1.0):
+    """L-shaped prism: the unit-2 square minus its [1,2]x[1,2] quarter; the reflex corner is at (1, 1)."""
+    return prism([(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)], height)
+
+
+def triangle_prism(apex_angle_deg=30.0, leg=1.0, height=1.0):
+    """Prism over an isosceles triangle whose apex (at the origin) has the given angle."""
+    a = np.deg2rad(apex_angle_deg)
+    pts = [(0.0, 0.0), (leg * np.cos(-a / 2), leg * np.sin(-a / 2)), (leg * np.cos(a / 2), leg * np.sin(a / 2))]
+    return prism(pts, height)
+
+
+def pyramid(half_base=1.0, height=1.0):
+    """Square pyramid: base [-a, a]^2 at z = 0, apex (0, 0, height)."""
+    a = half_base
+    v = np.array([[-a, -a, 0], [a, -a, 0], [a, a, 0], [-a, a, 0], [0, 0, height]], float)
+    f = [(0, 2, 1), (0, 3, 2), (0, 1, 4), (1, 2, 4), (2, 3, 4), (3, 0, 4)]
+    return v, np.array(f, dtype=np.int64)
+
+
+def octahedron(r=1.0):
+    """Regular octahedron with vertices on the axes at distance r (valence-4 vertices)."""
+    v = r * np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    f = [(0, 2, 4), (2, 1, 4), (1, 3, 4), (3, 0, 4), (2, 0, 5), (1, 2, 5), (3, 1, 5), (0, 3, 5)]
+    return v, np.array(f, dtype=np.int64)
+
+
+def icosphere(subdivisions=1, radius=1.0):
+    """Geodesic sphere (trimesh's icosphere), outward winding."""
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=subdivisions, radius=radius)
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+
+
+def soup(vertices, faces, jitter=0.0, seed=0):
+    """The same triangles with every corner its own vertex (an STL-like soup), optionally jittered."""
+    rng = np.random.default_rng(seed)
+    v = np.asarray(vertices, float)[np.asarray(faces).reshape(-1)]
+    v = v + jitter * rng.uniform(-1, 1, v.shape)
+    return v, np.arange(len(v), dtype=np.int64).reshape(-1, 3)
+
+
+def flip_faces(faces, which):
+    """Reverse the winding of the faces listed in ``which``."""
+    f = np.array(faces, dtype=np.int64)
+    f[which] = f[which][:, ::-1]
+    return f
+
+
+def combine(*meshes):
+    """Disjoint union of meshes."""
+    vs, fs, off = [], [], 0
+    for v, f in meshes:
+        vs.append(np.asarray(v, float))
+        fs.append(np.asarray(f, np.int64) + off)
+        off += len(v)
+    return np.vstack(vs), np.vstack(fs)
+
+
+def to_trimesh(vertices, faces):
+    """A trimesh.Trimesh of the arrays without any processing."""
+    import trimesh
+
+    return trimesh.Trimesh(vertices=vertices, faces=faces, process=False)

@@ -1,0 +1,296 @@
+"""sphprep.reference (the exact per-triangle reference) against independent truth.
+
+Truth used here: closed forms (plane S1 derived below from kernels.F and a quadrature of
+W r; exact symmetric fractions at box faces, edges and corners; solid angles of a
+dihedral edge, a square pyramid apex and the L-prism's reflex corner), ray casting
+over a Fibonacci set of directions with exact radial integration (own ray-triangle
+intersection; with 20000 directions the measured disagreement, which falls with the
+direction count, is 1e-6 on the icosphere, 5e-6 on fandisk and 1.5e-5 at the L-prism's
+sharp edges; asserted at 5e-5),
+central finite differences for the gradient, and invariance under translation.
+"""
+from __future__ import annotations
+
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import meshgen
+from sphprep import kernels, reference
+from sphprep.errors import SphprepError
+
+KERNELS = ["poly6", "cubic", "wendland"]
+MESHES = Path(__file__).parents[2] / "shared" / "meshes"
+
+
+# ---------------------------------------------------------------------------------------
+# independent truth
+# ---------------------------------------------------------------------------------------
+def s1_closed_form(d: float, kernel: str, h: float) -> float:
+    """|back half-space ∩ ball| for a plane at signed distance d, from F and ∫ W r dr.
+
+    In spherical shells about x, the shell of radius r > |d| has the fraction
+    (1 - |d|/r)/2 beyond the plane: S1 = 2π[F(h) - F(|d|)] - 2π|d| ∫_{|d|}^h W r dr.
+    W r is a polynomial on [0, h/2] and [h/2, h] for every kernel here, so 20-point
+    Gauss-Legendre on each part is exact.
+    """
+    k = kernels.get(kernel)
+    a = abs(d)
+    if a >= h:
+        return 0.0 if d > 0 else 1.0
+    x, w = np.polynomial.legendre.leggauss(20)
+    moment = 0.0
+    for lo, hi in ((a, max(a, 0.5 * h)), (max(a, 0.5 * h), h)):
+        r = 0.5 * (hi - lo) * x + 0.5 * (hi + lo)
+        moment += 0.5 * (hi - lo) * np.sum(w * k.W(r, h) * r)
+    tail = 2 * np.pi * (float(k.F(h, h)) - float(k.F(a, h))) - 2 * np.pi * a * moment
+    return tail if d >= 0 else 1.0 - tail
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = i * np.pi * (3.0 - np.sqrt(5.0))
+    s = np.sqrt(1.0 - z * z)
+    return np.column_stack([s * np.cos(phi), s * np.sin(phi), z])
+
+
+def ray_cast_solid(V, F, x, h, kernel="poly6", ndir=20000):
+    """gamma'(x) by ray casting: sum over directions of ∫ W s^2 ds over the solid part of each ray.
+
+    Along a ray the solid state starts at s0 and jumps by +1 (entering, dir·n < 0) or -1 at
+    each crossing t_k < h, so ∫_0^h state W s^2 ds = s0 F(h) + sum_k e_k (F(h) - F(t_k)).
+    s0 is the majority vote of "the first crossing is an exit" over the rays that cross.
+    Fibonacci directions, equal weights 4π/ndir.
+    """
+    k = kernels.get(kernel)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    cen = (a + b + c) / 3
+    rad = np.max(np.linalg.norm(np.stack([a, b, c]) - cen, axis=2), axis=0)
+    keep = np.linalg.norm(cen - x, axis=1) < h + rad
+    a, b, c = a[keep], b[keep], c[keep]
+    e1, e2 = b - a, c - a
+    n = np.cross(e1, e2)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    s = x - a
+    q = np.cross(s, e1)
+    te = np.einsum("tc,tc->t", e2, q)
+    Fh = float(k.F(h, h))
+    total, exits = 0.0, []
+    dirs = fibonacci_directions(ndir)
+    for lo in range(0, ndir, 4000):
+        w = dirs[lo:lo + 4000]
+        p = np.cross(w[:, None, :], e2[None])
+        inv = 1.0 / np.einsum("tc,ktc->kt", e1, p)
+        u = np.einsum("tc,ktc->kt", s, p) * inv
+        v = (w @ q.T) * inv
+        t = te[None] * inv
+        hit = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < h)
+        ent = np.where(w @ n.T < 0, 1.0, -1.0)
+        total += np.sum(np.where(hit, ent * (Fh - k.F(np.where(hit, t, h), h)), 0.0))
+        tt = np.where(hit, t, np.inf)
+        j = np.argmin(tt, axis=1)
+        crossed = np.isfinite(tt.min(axis=1))
+        exits.append(ent[np.arange(len(w)), j][crossed] < 0)
+    exits = np.concatenate(exits)
+    assert len(exits) > 0, "ray casting needs a surface within h"
+    s0 = float(np.mean(exits) > 0.5)
+    return s0 * 4 * np.pi * Fh + 4 * np.pi / ndir * total
+
+
+def rotation(seed: int) -> np.ndarray:
+    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    return q if np.linalg.det(q) > 0 else -q
+
+
+def signed_volume(V, F):
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    return np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
+
+
+def near_surface_points(V, F, h, n, seed):
+    """Points within 0.9 h of random surface points, on both sides."""
+    rng = np.random.default_rng(seed)
+    f = rng.integers(0, len(F), n)
+    w = rng.dirichlet([1, 1, 1], n)
+    p = np.einsum("ni,nik->nk", w, V[F[f]])
+    nrm = np.cross(V[F[f, 1]] - V[F[f, 0]], V[F[f, 2]] - V[F[f, 0]])
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    return p + rng.uniform(-0.9 * h, 0.9 * h, (n, 1)) * nrm + rng.normal(scale=0.2 * h, size=(n, 3))
+
+
+def load_real(name):
+    trimesh = pytest.importorskip("trimesh")
+    path = MESHES / name
+    if not path.exists():
+        pytest.skip(f"real mesh {path} not present (../shared/meshes is not checked out)")
+    m = trimesh.load(path, force="mesh")
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+
+
+# ---------------------------------------------------------------------------------------
+# tests
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_polynomial_pieces_reproduce_the_kernels(kernel):
+    rad = reference.radial_for(kernel)
+    k = kernels.get(kernel)
+    r = np.linspace(0.0, 1.3, 1301)
+    assert np.max(np.abs(rad.F(r) - k.F(r))) < 1e-14
+    assert np.max(np.abs(rad.W(r) - k.W(r))) < 1e-13
+    assert abs(rad.F1 - 1.0 / (4 * np.pi)) < 1e-15
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_plane_matches_closed_form(kernel):
+    h = 0.37
+    V, F = meshgen.box((-40.0, -40.0, -40.0), (40.0, 40.0, 0.0))  # top face z = 0, normal +z
+    ds = np.array([-1.2, -1.0, -0.8, -0.5, -0.31, -1e-3, -1e-9, 0.0, 1e-12, 1e-9, 1e-6, 0.05, 0.3,
+                   0.4999, 0.5, 0.5001, 0.77, 0.999, 1.0, 1.5]) * h
+    pts = np.column_stack([np.full_like(ds, 0.3), np.full_like(ds, -0.2), ds])
+    got = reference.gamma_solid((V, F), pts, h, kernel)
+    want = np.array([s1_closed_form(d, kernel, h) for d in ds])
+    assert np.max(np.abs(got - want)) < 1e-12
+    assert np.max(np.abs(reference.gamma((V, F), pts, h, kernel) - (1.0 - want))) < 1e-12
+
+
+def test_box_faces_edges_corners_exactly_on_them():
+    # obstacle and container; the exact values follow from the symmetry of the ball
+    V, F = meshgen.box((0.0, 0.0, 0.0), (3.0, 3.0, 3.0))
+    pts = np.array([[1.5, 1.5, 0.0], [1.5, 0.0, 0.0], [0.0, 0.0, 0.0], [3.0, 1.5, 3.0], [3.0, 3.0, 3.0],
+                    [0.0, 1.2, 1.7]])
+    frac = np.array([0.5, 0.25, 0.125, 0.25, 0.125, 0.5])
+    for kernel in KERNELS:
+        ob = reference.gamma_solid((V, F), pts, 1.0, kernel)
+        co = reference.gamma_solid((V, F[:, ::-1]), pts, 1.0, kernel)
+        assert np.max(np.abs(ob - frac)) < 1e-12
+        assert np.max(np.abs(co - (1.0 - frac))) < 1e-12
+
+
+def test_on_surface_values_match_solid_angles():
+    h = 0.5
+    # a dihedral edge of 30 degrees (triangular prism): on the edge gamma' = 30/360
+    V, F = meshgen.triangle_prism(30.0, leg=5.0, height=5.0)
+    assert signed_volume(V, F) > 0
+    g = reference.gamma_solid((V, F), [[0.0, 0.0, 2.5]], h)
+    assert abs(g[0] - 30.0 / 360.0) < 1e-12
+    # square pyramid apex: solid angle 4 asin(a^2 / (a^2 + H^2))
+    a, H = 2.0, 3.0
+    V, F = meshgen.pyramid(a, H)
+    g = reference.gamma_solid((V, F), [[0.0, 0.0, H]], h)
+    assert abs(g[0] - np.arcsin(a * a / (a * a + H * H)) / np.pi) < 1e-12
+    # reflex corner of the L-prism (top face, where the concave vertical edge ends): 3/8
+    V, F = meshgen.l_prism(height=2.0)
+    V = V * 3.0
+    g = reference.gamma_solid((V, F), [[3.0, 3.0, 6.0], [3.0, 3.0, 3.0]], h)
+    assert np.max(np.abs(g - [3.0 / 8.0, 3.0 / 4.0])) < 1e-12
+
+
+def test_continuous_at_vertices_and_edges_from_both_sides():
+    # generic orientation; along a line through a surface point gamma' is C^1:
+    # |g(p + s u) - g(p) - s grad.u| <= C s^2 on both sides, here checked at s = 1e-6 .. 1e-12
+    Q = rotation(3)
+    V, F = meshgen.icosphere(2, 1.0)
+    V = V @ Q.T + [0.3, -0.2, 0.1]
+    h = 0.45
+    ref = reference.Reference(V, F, h)
+    vertex = V[7]
+    edge_mid = 0.5 * (V[F[5, 0]] + V[F[5, 1]])
+    face_pt = V[F[9]].mean(axis=0)
+    u = np.array([0.6, -0.48, 0.64])
+    s = np.array([1e-12, 1e-10, 1e-8, 1e-6])
+    for p in (vertex, edge_mid, face_pt):
+        g0 = ref.gamma_solid(p[None])[0]
+        grad = -ref.gamma_gradient(p[None])[0]
+        for sign in (1.0, -1.0):
+            pts = p + sign * s[:, None] * u
+            lin = g0 + sign * s * (grad @ u)
+            assert np.all(np.abs(ref.gamma_solid(pts) - lin) < 1e-12 + 10.0 * s**2)
+
+
+def test_far_and_deep_points():
+    V, F = meshgen.icosphere(2, 1.0)
+    h = 0.2
+    far = np.array([[3.0, 0.0, 0.0], [0.0, -1.5, 0.4], [10.0, 10.0, 10.0]])
+    deep = np.array([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1], [0.0, 0.0, 0.7]])
+    assert np.all(reference.gamma((V, F), far, h) == 1.0)
+    assert np.all(reference.gamma((V, F), deep, h) == 0.0)
+    assert np.all(reference.gamma((V, F[:, ::-1]), far, h) == 0.0)  # container: outside is solid
+    assert np.all(reference.gamma((V, F[:, ::-1]), deep, h) == 1.0)
+    assert np.all(reference.gamma_gradient((V, F), np.vstack([far, deep]), h) == 0.0)
+
+
+@pytest.mark.parametrize("case", ["l_prism", "icosphere", "fandisk"])
+def test_against_ray_casting(case):
+    if case == "l_prism":
+        V, F = meshgen.l_prism(height=1.0)
+        V = V @ rotation(1).T
+        h = 0.6
+    elif case == "icosphere":
+        V, F = meshgen.icosphere(2, 1.0)
+        h = 0.35
+    else:
+        V, F = load_real("fandisk.obj")
+        h = 0.12
+    assert signed_volume(V, F) > 0
+    pts = near_surface_points(V, F, h, 4 if case == "fandisk" else 6, seed=11)
+    got = reference.gamma_solid((V, F), pts, h)
+    want = np.array([ray_cast_solid(V, F, x, h) for x in pts])
+    assert np.max(np.abs(got - want)) < 5e-5
+    assert np.ptp(got) > 0.2  # the points really probe the surface
+
+
+def test_translation_changes_nothing():
+    V, F = meshgen.l_prism(height=1.0)
+    V = V @ rotation(5).T
+    h = 0.5
+    pts = near_surface_points(V, F, h, 300, seed=2)
+    shift = np.array([1e4, -1e4, 1e4])
+    g0, d0 = reference.Reference(V, F, h).evaluate(pts)
+    g1, d1 = reference.Reference(V + shift, F, h).evaluate(pts + shift)
+    assert np.max(np.abs(g1 - g0)) < 1e-8
+    assert np.max(np.abs(d1 - d0)) < 1e-8
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_gradient_matches_finite_differences(kernel):
+    V, F = meshgen.l_prism(height=1.0)
+    V = V @ rotation(8).T
+    h = 0.7
+    ref = reference.Reference(V, F, h, kernel)
+    pts = near_surface_points(V, F, h, 40, seed=4)
+    grad = ref.gamma_gradient(pts)
+    step = 1e-5
+    fd = np.stack([(ref.gamma(pts + step * e) - ref.gamma(pts - step * e)) / (2 * step) for e in np.eye(3)], axis=1)
+    assert np.max(np.abs(grad - fd)) < 1e-6
+    assert np.max(np.abs(grad)) > 0.5  # not trivially zero
+    g2, d2 = ref.evaluate(pts)
+    assert np.max(np.abs(d2 - grad)) < 1e-15 and np.max(np.abs(g2 - ref.gamma(pts))) < 1e-15
+
+
+def test_inputs_and_refusals():
+    trimesh = pytest.importorskip("trimesh")
+    V, F = meshgen.octahedron(1.0)
+    pts = np.array([[0.2, 0.1, 0.0], [0.9, 0.0, 0.3]])
+    base = reference.gamma_solid((V, F), pts, 0.5)
+    scene_like = types.SimpleNamespace(vertices=V, faces=F)
+    assert np.array_equal(reference.gamma_solid(scene_like, pts, 0.5), base)
+    tm = trimesh.Trimesh(V, F, process=False)
+    assert np.array_equal(reference.gamma_solid(tm, pts, 0.5), base)
+    assert np.allclose(reference.gamma_solid((V.astype(np.float32), F), pts.astype(np.float32), 0.5), base, atol=1e-6)
+    assert reference.gamma_solid((V, F), pts[0], 0.5).shape == ()
+    with pytest.raises(SphprepError, match="not closed"):
+        reference.gamma_solid((V, F[:-1]), pts, 0.5)
+    with pytest.raises(SphprepError, match="same direction"):
+        reference.gamma_solid((V, meshgen.flip_faces(F, [0])), pts, 0.5)
+    with pytest.raises(SphprepError, match="h must be"):
+        reference.gamma_solid((V, F), pts, 0.0)
+    with pytest.raises(SphprepError, match="kernel"):
+        reference.gamma_solid((V, F), pts, 0.5, "gauss")
+    with pytest.raises(SphprepError, match="points"):
+        reference.gamma_solid((V, F), np.zeros((2, 2)), 0.5)
+    with pytest.raises(SphprepError):
+        reference.gamma_solid("mesh.stl", pts, 0.5)
