@@ -52,6 +52,9 @@ from .index import CellGrid, ray_distance, sector_distance, segment_distance, tr
 #: Particles are processed in chunks of this many, so memory stays bounded for any N.
 CHUNK = 65536
 
+#: Cell classes of the index (see Boundary._classify_cells).
+EMPTY, PLANE, GENERAL = 0, 1, 2
+
 
 @dataclass
 class Result:
@@ -402,6 +405,33 @@ class Boundary:
         outside = 1 if float(getattr(sc, "signed_volume", 1.0)) < 0 else 0
         grid.build_far_indicator(tri, h, outside)
         self.grid = grid
+        self._classify_cells()
+
+    def _classify_cells(self):
+        """Per cell: EMPTY (no surface within h of any point of it: a constant indicator),
+        PLANE (one facet and none of its boundary within reach: gamma' = S1(d) exactly, on either
+        side) or GENERAL. The first two need no per-feature work at all."""
+        grid = self.grid
+        tri_off, tri_items = grid.lists["triangles"]
+        n_tri = np.diff(tri_off)
+        n_edge = np.diff(grid.lists["edges"][0])
+        n_vert = np.diff(grid.lists["vertices"][0])
+        cls = np.full(grid.n_cells, GENERAL, np.int8)
+        cls[n_tri == 0] = EMPTY
+        facet = np.full(grid.n_cells, -1, np.int64)
+        busy = np.flatnonzero(n_tri > 0)
+        if len(busy):
+            fac = self._face_facet[tri_items]
+            lo = np.minimum.reduceat(fac, tri_off[busy])
+            hi = np.maximum.reduceat(fac, tri_off[busy])
+            single = (lo == hi) & (n_edge[busy] == 0) & (n_vert[busy] == 0)
+            cls[busy[single]] = PLANE
+            facet[busy[single]] = lo[single]
+        value = np.zeros(grid.n_cells, np.int8)
+        empty = np.flatnonzero(cls == EMPTY)
+        if len(empty):
+            value[empty] = grid.far_indicator(grid.cell_centers(empty))
+        self._cell_class, self._cell_facet, self._cell_value = cls, facet, value
 
     # ---- pose -------------------------------------------------------------------------------
     def set_pose(self, rotation=None, translation=None) -> None:
@@ -485,10 +515,45 @@ class Boundary:
 
     # ---- one chunk ----------------------------------------------------------------------------
     def _chunk(self, x, want_grad, want_diag):
+        """One chunk: cheap cells answered directly, the rest through the full sum."""
+        n = len(x)
+        cells = self.grid.cell_of(x)
+        inside_grid = cells >= 0
+        c = np.where(inside_grid, cells, 0)
+        cls = np.where(inside_grid, self._cell_class[c], EMPTY)
+        gs = np.where(inside_grid, self._cell_value[c], self.grid.outside_value).astype(float)
+        grad = np.zeros((n, 3)) if want_grad else None
+        diag = None
+        if want_diag:
+            diag = {"planes": np.zeros(n, np.int32), "edges": np.zeros(n, np.int32),
+                    "vertices": np.zeros(n, np.int32), "inside": gs > 0.5}
+        plane = np.flatnonzero(cls == PLANE)
+        if len(plane):
+            f = self._cell_facet[cells[plane]]
+            d = _dot(x[plane], self._fn[f]) - self._foff[f]
+            s1, ds1 = self.blocks.plane(d)
+            gs[plane] = s1
+            if want_grad:
+                grad[plane] = ds1[:, None] * self._fn[f]
+            if want_diag:
+                diag["planes"][plane] = np.abs(d) < self.h
+                diag["inside"][plane] = d < 0
+        general = np.flatnonzero(cls == GENERAL)
+        if len(general):
+            g2, gr2, dd = self._general(x[general], cells[general], want_grad, want_diag)
+            gs[general] = g2
+            if want_grad:
+                grad[general] = gr2
+            if want_diag:
+                for key, value in dd.items():
+                    diag[key][general] = value
+        return gs, grad, diag
+
+    def _general(self, x, cells, want_grad, want_diag):
+        """Steps 1-6 with the feature lists of the particles' cells."""
         h = self.h
         n = len(x)
         grid = self.grid
-        cells = grid.cell_of(x)
 
         # active facets: through their triangles
         row, tri = grid.candidates("triangles", cells)
