@@ -1,0 +1,147 @@
+"""Benchmark of sphprep's tables: bake time, size and measured error, and lookup throughput.
+
+Usage (from the repository root)::
+
+    python benchmarks/bench_tables.py generic   [--kernels poly6,cubic,wendland] [--quick]
+    python benchmarks/bench_tables.py scene     [--mesh PATH] [--fluid outside|inside] [--h H]
+    python benchmarks/bench_tables.py lookup    [--n N]
+
+``generic`` bakes the generic tables at a few resolutions (float32 storage, as
+shipped) and prints bake seconds, bytes and max/RMS error for linear and cubic
+interpolation; ``scene`` does the same for the scene tables of one mesh
+(default: the bundled 7_8ths_cube); ``lookup`` times the runtime lookups
+(values and gradients) per million queries. Everything is measured, nothing
+is asserted.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sphprep import bake  # noqa: E402
+from sphprep.lookup import EdgeLookup, GridStack, OctantLookup, PlaneLookup  # noqa: E402
+
+
+def _rows(tables, seconds, path):
+    size = path.stat().st_size
+    out = []
+    for name, e in tables.entries.items():
+        a = e.attrs
+        out.append((name, "x".join(map(str, e.shape)), a.get("max_error_linear"), a.get("rms_error_linear"),
+                    a.get("max_error_cubic"), a.get("rms_error_cubic"), a.get("max_grad_error_cubic")))
+    return size, out
+
+
+def _print_table(label, seconds, size, rows):
+    print(f"\n{label}: baked in {seconds:.1f} s, file {size / 1024:.0f} KiB")
+    print(f"  {'table':<20s} {'shape':>12s} {'lin max':>9s} {'lin rms':>9s} {'cub max':>9s} {'cub rms':>9s} "
+          f"{'cub grad':>9s}")
+    for name, shape, lm, lr, cm, cr, cg in rows:
+        print(f"  {name:<20s} {shape:>12s} {lm:9.2e} {lr:9.2e} {cm:9.2e} {cr:9.2e} {cg:9.2e}")
+
+
+def generic(args):
+    kernels = args.kernels.split(",")
+    resolutions = [{"edge": (16, 16), "octant": 16}, {"edge": (32, 32), "octant": 32},
+                   {"edge": (48, 48), "octant": 48}]
+    if args.quick:
+        resolutions = resolutions[:2]
+    with tempfile.TemporaryDirectory() as tmp:
+        for kernel in kernels:
+            for res in resolutions:
+                bake._ORTHOGONAL_SUPPORTS.clear()  # time the whole bake, residual supports included
+                t0 = time.perf_counter()
+                tables = bake.bake_tables(1.0, kernel=kernel, resolution=res, storage="float32")
+                seconds = time.perf_counter() - t0
+                path = Path(tmp) / f"{kernel}.h5"
+                tables.save(path, force=True)
+                size, rows = _rows(tables, seconds, path)
+                _print_table(f"generic {kernel} {res}", seconds, size, rows)
+
+
+def scene(args):
+    from sphprep.scene import prepare_mesh
+
+    mesh = Path(args.mesh) if args.mesh else ROOT.parent / "shared" / "meshes" / "7_8ths_cube.stl"
+    sc = prepare_mesh(mesh, fluid=args.fluid)
+    h = args.h if args.h else 0.1 * float(np.linalg.norm(np.ptp(sc.vertices, axis=0)))
+    print(f"scene {mesh.name}: {sc.n_facets} facets, {len(sc.edge_beta)} shared edges, "
+          f"{len(sc.vertex_position)} shared vertices, h = {h:g}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for res in ({"slice": 24, "vertex": 16}, {"slice": 32, "vertex": 24}, {"slice": 48, "vertex": 32}):
+            t0 = time.perf_counter()
+            tables = bake.bake_tables(h, kernel=args.kernel, scene=sc, resolution=res, storage="float32")
+            seconds = time.perf_counter() - t0
+            path = Path(tmp) / "scene.h5"
+            tables.save(path, force=True)
+            size, rows = _rows(tables, seconds, path)
+            _print_table(f"scene {mesh.name} {res}", seconds, size, rows)
+            print("  left out:", *tables.left_out, sep="\n    ")
+
+
+def _time(fn, repeat=3):
+    fn()
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def lookup(args):
+    from sphprep.tables import default_tables
+
+    n = args.n
+    rng = np.random.default_rng(0)
+    tables = default_tables(args.kernel, h=1.0)
+    for interp in ("linear", "cubic"):
+        t = tables.with_interpolation(interp)
+        pe = t.entries["plane"]
+        plane = PlaneLookup(pe.values, pe.extra["slope"], pe.grid_lo[0], pe.grid_step[0], interp)
+        ee = t.entries["edge"]
+        edge = EdgeLookup(GridStack(ee.values[None], ee.grid_lo, ee.grid_step, interp), plane)
+        oe = t.entries["octant"]
+        octant = OctantLookup(GridStack(oe.values[None], oe.grid_lo, oe.grid_step, interp))
+        u = rng.uniform(-1, 1, n)
+        beta = rng.uniform(0.1, 3.0, n)
+        a, b = rng.uniform(-0.7, 0.7, (2, n))
+        d1 = np.sin(beta / 2) * a + np.cos(beta / 2) * b
+        d2 = np.sin(beta / 2) * a - np.cos(beta / 2) * b
+        p = rng.uniform(-1, 1, (n, 3))
+        corner = np.zeros((n, 8), bool)
+        corner[:, 7] = True
+        saddle = np.zeros((n, 8), bool)
+        saddle[:, [5, 6, 7]] = True
+        for label, fn in (("plane S1 + slope", lambda: plane(u)),
+                          ("edge S2 + grad (generic)", lambda: edge(beta, d1, d2)),
+                          ("octant corner + grad", lambda: octant(p, corner)),
+                          ("octant L saddle + grad", lambda: octant(p, saddle))):
+            sec = _time(fn)
+            print(f"{interp:>6s}  {label:<28s} {n / sec / 1e6:7.2f} M lookups/s")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=["generic", "scene", "lookup"])
+    ap.add_argument("--kernels", default="poly6,cubic,wendland")
+    ap.add_argument("--kernel", default="poly6")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--mesh", default=None)
+    ap.add_argument("--fluid", default="outside")
+    ap.add_argument("--h", type=float, default=None)
+    ap.add_argument("--n", type=int, default=1_000_000)
+    args = ap.parse_args()
+    {"generic": generic, "scene": scene, "lookup": lookup}[args.what](args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,149 @@
+"""``sphprep tables``: bake the plane, edge and vertex tables (generic, or what one scene needs) into HDF5."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from ..errors import SphprepError
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr that appears only once a bake has run for ``delay`` seconds.
+
+    Disabled with ``enabled=False`` (``--quiet``) and whenever stderr is not a terminal.
+    """
+
+    def __init__(self, enabled: bool = True, delay: float = 1.0, stream=None):
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.delay = delay
+        self.start = time.monotonic()
+        self.drawn = False
+        self._last = 0.0
+
+    def __call__(self, label: str, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self.start < self.delay or (now - self._last < 0.1 and done < total):
+            return
+        self._last = now
+        frac = done / total if total else 1.0
+        width = 30
+        bar = "#" * int(round(frac * width))
+        self.stream.write(f"\r{label[:38]:<38s} [{bar:<{width}s}] {100 * frac:5.1f}%  {now - self.start:6.1f}s")
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.drawn = False
+
+
+def _finite(x):
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def report(tables, output: Path | None, seconds: float) -> dict:
+    """The JSON report of one bake (the schema of the issue, plus a few extras)."""
+    rows = []
+    for r in tables.table_list():
+        row = {k: (_finite(v) if isinstance(v, float) else v) for k, v in r.items()}
+        rows.append(row)
+    out = {
+        "kernel": tables.kernel,
+        "h": float(tables.h),
+        "scope": tables.scope,
+        "interpolation": tables.interpolation,
+        "storage": tables.storage_dtype,
+        "tol": tables.tol,
+        "tables": rows,
+        "total_bytes": int(tables.total_bytes),
+        "left_out": list(tables.left_out),
+        "seconds": round(float(seconds), 3),
+        "output": None if output is None else str(output),
+    }
+    if tables.scope == "scene":
+        sc = tables.info.get("scene", {})
+        out["scene"] = {
+            "edge_betas_deg": [float(b) for b in sc.get("edge_betas_deg", [])],
+            "vertex_shapes": int(sc.get("vertex_shapes", 0)),
+            "vertex_shapes_tabulated": int(sc.get("vertex_shapes_tabulated", 0)),
+            "vertices_left_out": int(sc.get("vertices_left_out", 0)),
+            "fingerprint": tables.scene_fingerprint,
+            "sha256": tables.scene_sha256,
+        }
+    return out
+
+
+@click.command("tables")
+@click.option("--h", "h", type=float, required=True, help="Support radius h the tables are made for (recorded; "
+              "tables are stored in units of h).")
+@click.option("--kernel", type=click.Choice(["poly6", "cubic", "wendland"]), default="poly6", show_default=True)
+@click.option("--scene", "scene_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Scene file (from `sphprep mesh`): bake only what this scene needs.")
+@click.option("--tol", type=float, default=None, help="Grow resolutions until every table's max error meets TOL; "
+              "with --scene also leave out vertex shapes whose residual stays below TOL.")
+@click.option("--resolution", multiple=True, metavar="SPEC",
+              help="Grid intervals: N (all) or key=N, keys plane, edge (NBETAxNAB), octant, slice, vertex; repeatable.")
+@click.option("--interp", "interpolation", type=click.Choice(["linear", "cubic"]), default="cubic",
+              show_default=True, help="Interpolation recorded as the default (errors are measured for both).")
+@click.option("--storage", type=click.Choice(["float64", "float32"]), default="float64", show_default=True,
+              help="On-disk dtype; validation sees the stored precision.")
+@click.option("--validation", type=int, default=None, help="Random off-grid validation points per table.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the validation points.")
+@click.option("--beta-tol", type=float, default=1e-9, show_default=True,
+              help="With --scene: edges whose beta differ by less than this (radians) share one slice.")
+@click.option("--shape-tol", type=float, default=1e-6, show_default=True,
+              help="With --scene: vertices whose cones (rays and normals in their own frame) agree within this "
+                   "share one table; larger values share more (and approximate more).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Output file (default tables-KERNEL.h5, or SCENE-tables.h5 with --scene).")
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def command(h, kernel, scene_path, tol, resolution, interpolation, storage, validation, seed, beta_tol, shape_tol,
+            output, as_json, force, quiet):
+    """Bake the plane, edge and vertex tables into HDF5 and report their measured errors.
+
+    Without --scene: generic tables valid for any geometry (plane S1, edge S2 over
+    beta, the octant table for orthogonal box corners and saddles). With --scene:
+    one exact edge slice per distinct beta and one |cone| table per distinct vertex
+    shape, nothing the scene does not use.
+    """
+    from ..bake import DEFAULT_VALIDATION, bake_tables
+    from ..h5io import check_writable
+
+    if output is None:
+        output = Path(f"{scene_path.stem}-tables.h5") if scene_path is not None else Path(f"tables-{kernel}.h5")
+    check_writable(output, force)  # refuse before a long bake
+    if scene_path is not None and not scene_path.exists():
+        raise SphprepError(f"scene file {scene_path} does not exist; create it with `sphprep mesh`")
+    bar = ProgressBar(enabled=not quiet)
+    t0 = time.perf_counter()
+    try:
+        tables = bake_tables(h, kernel=kernel, scene=scene_path, tol=tol, resolution=list(resolution) or None,
+                             interpolation=interpolation, storage=storage,
+                             validation=DEFAULT_VALIDATION if validation is None else validation, seed=seed,
+                             beta_tol=beta_tol, shape_tol=shape_tol, progress=bar)
+    finally:
+        bar.close()
+    tables.save(output, force=force)
+    seconds = time.perf_counter() - t0
+    if as_json:
+        click.echo(json.dumps(report(tables, output, seconds)))
+        return
+    tables.path = str(output)
+    click.echo(tables.describe())
+    click.echo(f"baked in {seconds:.1f} s")

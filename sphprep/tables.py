@@ -1,0 +1,481 @@
+"""The :class:`Tables` container and its versioned HDF5 schema (docs/tables-format.md).
+
+This module owns what a set of baked tables *is* in memory and on disk:
+named uniform-grid tables (plane, edge, vertex) with their grids, measured
+errors and provenance, the per-scene maps of scene tables, saving (atomic,
+through :mod:`sphprep.h5io`), loading with validation (kind, version,
+required datasets, shapes, checksums), :func:`describe` for ``sphprep info``,
+:func:`default_tables` for the generic tables shipped in ``tables/``, and
+:func:`check_compatible` for combining tables with a scene.
+
+Distances are stored in units of h; a table set records the h it was made
+for (``Tables.h``), and one baked for h = 1 serves any h after scaling.
+Baking lives in :mod:`sphprep.bake` (``bake_tables`` here is a lazy alias).
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import SphprepError
+from .h5io import atomic_h5, attr_str, open_h5
+from .kernels import KERNELS
+from .lookup import check_interpolation
+
+#: table kinds of the JSON report and the ``kind`` attribute
+KINDS = ("plane", "edge", "vertex")
+#: datasets of each scope that must be present
+REQUIRED = {"generic": ("plane", "plane_slope", "edge", "octant"), "scene": ("plane", "plane_slope")}
+#: attributes every table dataset carries
+TABLE_ATTRS = ("kind", "axes", "grid_lo", "grid_step", "domain_lo", "domain_hi", "interpolation",
+               "max_error", "rms_error", "n_validation", "sha256")
+#: root attributes (beyond h5io's provenance) every tables file carries
+ROOT_ATTRS = ("kernel", "h", "interpolation", "scope", "units", "storage_dtype", "tol",
+              "scene_fingerprint", "scene_sha256", "scene_source_name", "left_out")
+#: relative tolerance on h when a scene and tables are combined
+H_RTOL = 1e-9
+#: where shipped default tables are looked for (besides $SPHPREP_TABLES_DIR)
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+@dataclass
+class TableEntry:
+    """One table: node values on a uniform grid plus what it is and how good it is.
+
+    Node j on axis m is at ``grid_lo[m] + j * grid_step[m]`` (units of h; beta in
+    radians). The grid includes ghost nodes beyond ``[domain_lo, domain_hi]``,
+    the region where the table is valid and was validated.
+    """
+
+    name: str
+    kind: str
+    values: np.ndarray
+    axes: tuple[str, ...]
+    grid_lo: np.ndarray
+    grid_step: np.ndarray
+    domain_lo: np.ndarray
+    domain_hi: np.ndarray
+    attrs: dict = field(default_factory=dict)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(int(n) for n in self.values.shape)
+
+    @property
+    def max_error(self) -> float:
+        return float(self.attrs.get("max_error", math.nan))
+
+    @property
+    def rms_error(self) -> float:
+        return float(self.attrs.get("rms_error", math.nan))
+
+
+@dataclass
+class Tables:
+    """A set of baked tables for one kernel (generic, or for one scene).
+
+    ``entries`` maps the HDF5 path of each table to a :class:`TableEntry`:
+    ``plane``; generic tables add ``edge`` (beta, a, b) and ``octant`` (a, b, c);
+    scene tables add ``edges/slice_NNN`` (a, b) per distinct beta and
+    ``vertices/shape_NNN`` (x, y, z) per vertex shape, and ``scene_map``
+    holds, per scene edge and vertex, which slice/shape it uses.
+    """
+
+    kernel: str
+    h: float
+    interpolation: str = "cubic"
+    scope: str = "generic"
+    entries: dict = field(default_factory=dict)
+    scene_map: dict | None = None
+    scene_fingerprint: str = ""
+    scene_sha256: str = ""
+    scene_source_name: str = ""
+    storage_dtype: str = "float64"
+    tol: float | None = None
+    left_out: list = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+    path: str = ""
+
+    # ---- views ---------------------------------------------------------------------------------
+    def with_h(self, h: float) -> "Tables":
+        """The same tables (units of h) set for another support radius."""
+        h = _check_h(h)
+        out = copy.copy(self)
+        out.h = h
+        return out
+
+    def with_interpolation(self, interpolation: str) -> "Tables":
+        """The same node values read with another interpolation (errors measured at bake for both)."""
+        out = copy.copy(self)
+        out.interpolation = check_interpolation(interpolation)
+        return out
+
+    def table_list(self) -> list[dict]:
+        """One JSON-able record per table: name, kind, shape, bytes (as stored, before compression), errors."""
+        rows = []
+        for name, e in self.entries.items():
+            itemsize = _entry_dtype(e, np.dtype(self.storage_dtype)).itemsize
+            nbytes = e.values.size * itemsize + sum(a.size * itemsize for a in e.extra.values())
+            row = {"name": name, "kind": e.kind, "shape": list(e.shape), "bytes": int(nbytes),
+                   "max_error": _num(e.attrs.get("max_error")), "rms_error": _num(e.attrs.get("rms_error"))}
+            for key in ("beta_deg", "radius", "support", "vertices", "edges", "max_error_linear",
+                        "max_error_cubic", "max_grad_error", "tol_met"):
+                if key in e.attrs:
+                    val = e.attrs[key]
+                    row[key] = bool(val) if key == "tol_met" else _num(val)
+            rows.append(row)
+        return rows
+
+    @property
+    def total_bytes(self) -> int:
+        return int(sum(r["bytes"] for r in self.table_list()))
+
+    def describe(self) -> str:
+        """Human-readable multi-line summary (what ``sphprep info`` prints)."""
+        lines = [f"sphprep tables: {self.scope}, kernel {self.kernel}, h = {self.h:g} "
+                 f"(distances stored in units of h), interpolation {self.interpolation}, "
+                 f"stored as {self.storage_dtype}"]
+        if self.path:
+            lines[0] = f"{self.path}: " + lines[0]
+        if self.scope == "scene":
+            lines.append(f"  scene {self.scene_source_name or '?'}  fingerprint {self.scene_fingerprint[:16]}...  "
+                         f"file sha256 {(self.scene_sha256 or '-')[:16]}")
+        if self.tol is not None:
+            lines.append(f"  tolerance {self.tol:g}")
+        for r in self.table_list():
+            extra = ""
+            if "beta_deg" in r:
+                extra = f"  beta {r['beta_deg']:.6g} deg"
+            if "radius" in r:
+                extra = f"  radius {r['radius']:.3g} h, support {r.get('support', float('nan')):.3g} h"
+            lines.append(f"  {r['name']:<22s} {r['kind']:<6s} {'x'.join(map(str, r['shape'])):>14s} "
+                         f"{r['bytes'] / 1024:9.1f} KiB  max err {r['max_error']:.2e}  rms {r['rms_error']:.2e}"
+                         + extra)
+        lines.append(f"  total {self.total_bytes / 1024:.1f} KiB")
+        for item in self.left_out:
+            lines.append(f"  left out: {item}")
+        return "\n".join(lines)
+
+    # ---- writing -------------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike, force: bool = False) -> Path:
+        """Write the tables to ``path`` (schema of docs/tables-format.md); atomic, no overwrite without force."""
+        path = Path(path)
+        dtype = np.dtype(self.storage_dtype)
+        with atomic_h5(path, "tables", force) as f:
+            f.attrs["kernel"] = self.kernel
+            f.attrs["h"] = float(self.h)
+            f.attrs["interpolation"] = self.interpolation
+            f.attrs["scope"] = self.scope
+            f.attrs["units"] = "h"
+            f.attrs["storage_dtype"] = dtype.name
+            f.attrs["tol"] = math.nan if self.tol is None else float(self.tol)
+            f.attrs["scene_fingerprint"] = self.scene_fingerprint
+            f.attrs["scene_sha256"] = self.scene_sha256
+            f.attrs["scene_source_name"] = self.scene_source_name
+            f.attrs["left_out"] = json.dumps(list(self.left_out))
+            f.attrs["info"] = json.dumps(self.info, default=_json_default)
+            for name, e in self.entries.items():
+                data = np.ascontiguousarray(e.values, dtype=_entry_dtype(e, dtype))
+                ds = f.create_dataset(name, data=data, **_filters(data))
+                ds.attrs["kind"] = e.kind
+                ds.attrs["axes"] = json.dumps(list(e.axes))
+                ds.attrs["grid_lo"] = np.asarray(e.grid_lo, dtype=np.float64)
+                ds.attrs["grid_step"] = np.asarray(e.grid_step, dtype=np.float64)
+                ds.attrs["grid_hi"] = np.asarray(e.grid_lo) + np.asarray(e.grid_step) * (np.array(e.shape) - 1)
+                ds.attrs["domain_lo"] = np.asarray(e.domain_lo, dtype=np.float64)
+                ds.attrs["domain_hi"] = np.asarray(e.domain_hi, dtype=np.float64)
+                ds.attrs["shape"] = np.array(e.shape, dtype=np.int64)
+                ds.attrs["sha256"] = _digest(data)
+                for key, val in e.attrs.items():
+                    if key in ("kind", "axes", "sha256"):
+                        continue
+                    ds.attrs[key] = _attr_value(val)
+                for key, arr in e.extra.items():
+                    xdata = np.ascontiguousarray(arr, dtype=_entry_dtype(e, dtype))
+                    xs = f.create_dataset(f"{name}_{key}", data=xdata, **_filters(xdata))
+                    xs.attrs["of"] = name
+                    xs.attrs["sha256"] = _digest(xdata)
+            if self.scene_map is not None:
+                g = f.create_group("scene_map")
+                for key, arr in self.scene_map.items():
+                    g.create_dataset(key, data=np.asarray(arr))
+        return path
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------------------------
+
+def load_tables(path: str | os.PathLike, interpolation: str | None = None) -> Tables:
+    """Read a tables file, refusing (one-line SphprepError) anything corrupted, truncated or of another version."""
+    path = Path(path)
+    with open_h5(path, "tables") as f:
+        missing = [a for a in ROOT_ATTRS if a not in f.attrs]
+        if missing:
+            raise SphprepError(f"{path} is not a complete tables file: root attributes {', '.join(missing)} "
+                               "are missing; regenerate it with `sphprep tables`")
+        kernel = attr_str(f.attrs["kernel"])
+        if kernel not in KERNELS:
+            raise SphprepError(f"{path} names an unknown kernel {kernel!r}; regenerate it with `sphprep tables`")
+        scope = attr_str(f.attrs["scope"])
+        if scope not in REQUIRED:
+            raise SphprepError(f"{path} has unknown table scope {scope!r}; regenerate it with `sphprep tables`")
+        for name in REQUIRED[scope]:
+            if name not in f:
+                raise SphprepError(f"{path} is not a complete {scope} tables file: dataset /{name} is missing; "
+                                   "regenerate it with `sphprep tables`")
+        tol = float(f.attrs["tol"])
+        tables = Tables(
+            kernel=kernel, h=_check_h(float(f.attrs["h"]), path), interpolation=attr_str(f.attrs["interpolation"]),
+            scope=scope, scene_fingerprint=attr_str(f.attrs["scene_fingerprint"]),
+            scene_sha256=attr_str(f.attrs["scene_sha256"]), scene_source_name=attr_str(f.attrs["scene_source_name"]),
+            storage_dtype=attr_str(f.attrs["storage_dtype"]), tol=None if math.isnan(tol) else tol,
+            left_out=list(json.loads(attr_str(f.attrs["left_out"]))),
+            info=json.loads(attr_str(f.attrs.get("info", "{}"))), path=str(path))
+        names = ["plane"]
+        if scope == "generic":
+            names += ["edge", "octant"]
+        for group in ("edges", "vertices"):
+            if group in f:
+                names += [f"{group}/{k}" for k in sorted(f[group].keys()) if "of" not in f[group][k].attrs]
+        for name in names:
+            tables.entries[name] = _read_entry(f, name, path)
+        tables.entries["plane"].extra["slope"] = _read_checked(f, "plane_slope", path)
+        if scope == "scene":
+            if "scene_map" not in f:
+                raise SphprepError(f"{path} is a scene tables file without /scene_map; regenerate it")
+            tables.scene_map = {k: f["scene_map"][k][()] for k in f["scene_map"].keys()}
+            for key in ("edge_slice", "vertex_shape", "vertex_rotation", "vertex_support"):
+                if key not in tables.scene_map:
+                    raise SphprepError(f"{path}: /scene_map/{key} is missing; regenerate the tables")
+    if interpolation is not None:
+        tables.interpolation = check_interpolation(interpolation)
+    else:
+        check_interpolation(tables.interpolation)
+    _check_entries(tables, path)
+    return tables
+
+
+def _read_checked(f, name: str, path: Path) -> np.ndarray:
+    ds = f[name]
+    data = ds[()]
+    stored = attr_str(ds.attrs.get("sha256", ""))
+    if stored != _digest(np.ascontiguousarray(data)):
+        raise SphprepError(f"{path}: dataset /{name} fails its SHA-256 check (the file is corrupted); "
+                           "regenerate it with `sphprep tables`")
+    if not np.all(np.isfinite(data)):
+        raise SphprepError(f"{path}: dataset /{name} holds non-finite values; regenerate it")
+    return np.asarray(data, dtype=np.float64)
+
+
+def _read_entry(f, name: str, path: Path) -> TableEntry:
+    ds = f[name]
+    missing = [a for a in TABLE_ATTRS if a not in ds.attrs]
+    if missing:
+        raise SphprepError(f"{path}: table /{name} lacks attributes {', '.join(missing)}; regenerate it")
+    values = _read_checked(f, name, path)
+    attrs = {}
+    for key, val in ds.attrs.items():
+        if key in ("grid_lo", "grid_step", "grid_hi", "domain_lo", "domain_hi", "shape", "axes", "sha256"):
+            continue
+        attrs[key] = _from_attr(val)
+    entry = TableEntry(
+        name=name, kind=attr_str(ds.attrs["kind"]), values=values, axes=tuple(json.loads(attr_str(ds.attrs["axes"]))),
+        grid_lo=np.asarray(ds.attrs["grid_lo"], dtype=np.float64),
+        grid_step=np.asarray(ds.attrs["grid_step"], dtype=np.float64),
+        domain_lo=np.asarray(ds.attrs["domain_lo"], dtype=np.float64),
+        domain_hi=np.asarray(ds.attrs["domain_hi"], dtype=np.float64), attrs=attrs)
+    if entry.kind not in KINDS:
+        raise SphprepError(f"{path}: table /{name} has unknown kind {entry.kind!r}; regenerate it")
+    ndim = values.ndim
+    if entry.grid_lo.shape != (ndim,) or entry.grid_step.shape != (ndim,) or len(entry.axes) != ndim:
+        raise SphprepError(f"{path}: table /{name} grid attributes do not match its {ndim}-D shape; regenerate it")
+    if np.any(entry.grid_step <= 0):
+        raise SphprepError(f"{path}: table /{name} has a non-positive grid step; regenerate it")
+    return entry
+
+
+def _check_entries(tables: Tables, path: Path) -> None:
+    """Shapes that the lookups rely on agree (slices of one family share a shape, maps fit)."""
+    plane = tables.entries["plane"]
+    if plane.extra["slope"].shape != plane.values.shape:
+        raise SphprepError(f"{path}: /plane_slope does not match /plane; regenerate the tables")
+    for family in ("edges/", "vertices/"):
+        shapes = {e.shape for k, e in tables.entries.items() if k.startswith(family)}
+        if len(shapes) > 1:
+            raise SphprepError(f"{path}: the {family[:-1]} tables have different shapes {sorted(shapes)}; "
+                               "regenerate the tables")
+    if tables.scope == "scene":
+        m = tables.scene_map
+        n_slices = sum(k.startswith("edges/") for k in tables.entries)
+        n_shapes = sum(k.startswith("vertices/") for k in tables.entries)
+        es = np.asarray(m["edge_slice"])
+        vs = np.asarray(m["vertex_shape"])
+        if es.size and (es.max() >= n_slices or es.min() < -1):
+            raise SphprepError(f"{path}: /scene_map/edge_slice refers to missing slices; regenerate the tables")
+        if vs.size and (vs.max() >= n_shapes or vs.min() < -1):
+            raise SphprepError(f"{path}: /scene_map/vertex_shape refers to missing shapes; regenerate the tables")
+        if (np.asarray(m["vertex_rotation"]).shape != (vs.size, 3, 3)
+                or np.asarray(m["vertex_support"]).shape != vs.shape):
+            raise SphprepError(f"{path}: /scene_map arrays disagree in size; regenerate the tables")
+
+
+def describe(path: str | os.PathLike) -> str:
+    """Multi-line description of a tables file (used by ``sphprep info``)."""
+    return load_tables(path).describe()
+
+
+# ---------------------------------------------------------------------------------------------
+# shipped defaults and compatibility
+# ---------------------------------------------------------------------------------------------
+
+def default_table_path(kernel: str = "poly6") -> Path:
+    """Path of the shipped generic tables for ``kernel``.
+
+    Looked up in ``$SPHPREP_TABLES_DIR``, then ``sphprep/data/`` (an installed
+    package), then the source checkout's ``tables/``.
+    """
+    kernel = str(kernel).lower()
+    if kernel not in KERNELS:
+        raise SphprepError(f"unknown kernel {kernel!r}; valid kernels: {', '.join(KERNELS)}")
+    name = f"generic-{kernel}.h5"
+    dirs = []
+    if os.environ.get("SPHPREP_TABLES_DIR"):
+        dirs.append(Path(os.environ["SPHPREP_TABLES_DIR"]))
+    dirs += [_PACKAGE_DIR / "data", _PACKAGE_DIR.parent / "tables"]
+    for d in dirs:
+        if (d / name).is_file():
+            return d / name
+    raise SphprepError(f"shipped tables {name} not found (looked in {', '.join(map(str, dirs))}); regenerate them "
+                       f"with `sphprep tables --kernel {kernel} --h 1 --storage float32 -o tables/{name} --force`")
+
+
+def default_tables(kernel: str = "poly6", h: float | None = None, interpolation: str | None = None) -> Tables:
+    """The shipped generic tables for ``kernel`` (baked in units of h), set for support radius ``h``."""
+    if h is None:
+        raise SphprepError("default_tables needs the support radius: pass h=")
+    return load_tables(default_table_path(kernel), interpolation=interpolation).with_h(h)
+
+
+def check_compatible(scene: Any, tables: Tables) -> None:
+    """Refuse a scene/tables pair whose kernel, h or (for scene tables) scene differ."""
+    kernel = getattr(scene, "kernel", None)
+    if kernel is not None and str(kernel) != tables.kernel:
+        raise SphprepError(f"the scene was prepared for kernel {kernel!r} but the tables are for {tables.kernel!r}; "
+                           "bake tables for the scene's kernel")
+    h = getattr(scene, "h", None)
+    if h is not None and not math.isclose(float(h), float(tables.h), rel_tol=H_RTOL, abs_tol=0.0):
+        raise SphprepError(f"the scene was prepared for h = {float(h):g} but the tables are set for h = "
+                           f"{float(tables.h):g}; use tables for the same h (default_tables(kernel, h={float(h):g}))")
+    if tables.scope == "scene":
+        fp = getattr(scene, "fingerprint", "")
+        if fp != tables.scene_fingerprint:
+            raise SphprepError(f"these tables were baked for another scene (fingerprint "
+                               f"{tables.scene_fingerprint[:12]}, this scene {str(fp)[:12]}); "
+                               "re-bake with `sphprep tables --scene`")
+        m = tables.scene_map
+        if len(m["edge_slice"]) != len(np.asarray(scene.edge_beta)) or \
+                len(m["vertex_shape"]) != len(np.asarray(scene.vertex_position).reshape(-1, 3)):
+            raise SphprepError("the scene tables' edge/vertex maps do not match this scene's features; re-bake them")
+
+
+def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None = None, **options) -> Tables:
+    """Bake tables (see :func:`sphprep.bake.bake_tables`); kept here so ``sphprep.bake_tables`` is lazy."""
+    from .bake import bake_tables as _bake
+
+    return _bake(h, kernel=kernel, scene=scene, tol=tol, **options)
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+
+def _entry_dtype(entry: TableEntry, storage: np.dtype) -> np.dtype:
+    """The plane table (a few hundred values) stays float64: float32 rounding over its fine grid
+    would cost 1e-5 in dS1/dd; ``storage_dtype`` applies to the 2D/3D tables."""
+    return np.dtype(np.float64) if entry.kind == "plane" else np.dtype(storage)
+
+
+#: datasets at least this large are stored with the standard shuffle + deflate filters
+COMPRESS_MIN = 4096
+
+
+def _filters(data: np.ndarray) -> dict:
+    """Shuffle + gzip for large tables (built into every HDF5 build; ~45 % smaller on float32 tables)."""
+    if data.size < COMPRESS_MIN:
+        return {}
+    return {"compression": "gzip", "compression_opts": 6, "shuffle": True, "chunks": data.shape}
+
+
+def _check_h(h, path=None) -> float:
+    try:
+        h = float(h)
+    except (TypeError, ValueError):
+        h = math.nan
+    if not (math.isfinite(h) and h > 0):
+        where = f"{path}: " if path else ""
+        raise SphprepError(f"{where}support radius h must be a positive length, got {h}")
+    return h
+
+
+def _digest(data: np.ndarray) -> str:
+    """SHA-256 of an array's bytes in little-endian order (what a C reader sees after H5Dread)."""
+    arr = np.ascontiguousarray(data)
+    if arr.dtype.byteorder == ">":
+        arr = arr.byteswap().view(arr.dtype.newbyteorder("<"))
+    return hashlib.sha256(arr.tobytes()).hexdigest()
+
+
+def _num(val) -> float:
+    try:
+        return float(val)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _attr_value(val):
+    if isinstance(val, (bool, np.bool_)):
+        return np.int8(bool(val))
+    if isinstance(val, (dict, list, tuple)) and not (isinstance(val, (list, tuple)) and val
+                                                     and all(isinstance(v, (int, float)) for v in val)):
+        return json.dumps(val, default=_json_default)
+    if val is None:
+        return math.nan
+    return val
+
+
+def _from_attr(val):
+    if isinstance(val, (bytes, str)):
+        s = attr_str(val)
+        if s[:1] in "[{":
+            try:
+                return json.loads(s)
+            except ValueError:
+                return s
+        return s
+    if isinstance(val, np.ndarray):
+        return val
+    if isinstance(val, np.generic):
+        return val.item()
+    return val
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+
+
+__all__ = ["Tables", "TableEntry", "load_tables", "default_tables", "default_table_path", "describe",
+           "check_compatible", "bake_tables"]
