@@ -1,0 +1,48 @@
+"""``sphprep mesh``: prepare a mesh file as a boundary scene and write it as HDF5."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from ..h5io import check_writable
+
+
+@click.command("mesh")
+@click.argument("mesh_file", metavar="IN", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", type=click.Path(dir_okay=False),
+              help="Scene file to write [default: IN's name with suffix .scene.h5, in the current directory].")
+@click.option("--fluid", type=click.Choice(["outside", "inside"]), default="outside", show_default=True,
+              help="Where the fluid is: outside (an obstacle, normals outward) or inside (a container, normals inward).")
+@click.option("--weld-tol", type=float, default=None, metavar="T",
+              help="Merge vertices closer than T (world units) [default: 1e-7 x bounding-box diagonal].")
+@click.option("--coplanar-tol", type=float, default=None, metavar="DEG",
+              help="Largest angle between neighbouring faces of one facet, in degrees [default: 0.01].")
+@click.option("--h", "h", type=float, default=None, metavar="H",
+              help="Support radius: warn about thin walls, close features and small facets at this h.")
+@click.option("--allow-open", is_flag=True, help="Keep going on an open mesh; boundary edges are recorded and warned about.")
+@click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout instead of the report.")
+@click.option("--force", is_flag=True, help="Overwrite an existing output file.")
+def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, as_json, force):
+    """Weld, clean, validate and orient the mesh IN, find its facets, shared edges and shared vertices,
+    and write the scene (docs/scene-format.md).
+
+    Refuses (exit 2) empty meshes, NaN coordinates, non-manifold edges or vertices,
+    non-orientable and open surfaces (unless --allow-open) and unreadable files.
+    """
+    from ..scene import prepare_mesh
+
+    out = Path(output) if output else Path.cwd() / (Path(mesh_file).stem + ".scene.h5")
+    if out.parent.exists():  # (a missing folder is created below, after the work succeeded)
+        check_writable(out, force)  # refuse an existing file before doing any work
+    scene = prepare_mesh(mesh_file, fluid=fluid, weld_tol=weld_tol, coplanar_tol_deg=coplanar_tol, h=h,
+                         allow_open=allow_open)
+    # the output's folder is created only once there is something to write into it
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scene.save(out, force=force)
+    if as_json:
+        click.echo(json.dumps(scene.summary()))
+    else:
+        click.echo(scene.report())
+        click.echo(f"wrote {out}")

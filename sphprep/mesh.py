@@ -1,0 +1,511 @@
+"""From a mesh file (or arrays) to a clean, closed, oriented triangle mesh (DESIGN §2).
+
+This module owns loading (any format trimesh reads), welding, removal of
+degenerate and duplicate faces, the refusals (empty, non-finite, non-manifold
+edges and vertices, non-orientable, open) and orientation: winding made
+consistent per body, then each closed body oriented so that its face normals
+point into the fluid.  Facets, shared edges and shared vertices are
+``sphprep.features``; the Scene that holds everything is ``sphprep.scene``.
+
+Orientation rule (documented in docs/scene-format.md): bodies may be nested.
+A body contained in an even number of other bodies bounds solid on its inside
+for ``fluid="outside"`` (an obstacle) and fluid on its inside for
+``fluid="inside"`` (a container); each level of nesting swaps the role, so a
+tank containing an obstacle, or a hollow shell, is oriented correctly.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.spatial import cKDTree
+
+from .errors import SphprepError
+
+#: Default weld tolerance as a fraction of the bounding-box diagonal.  The real
+#: meshes in ../shared/meshes need at least 1.3e-15 (CAD STL soups whose copies of
+#: a vertex differ by round-off) and their finest genuine feature is 1.2e-5
+#: (octagonal_pocket.stl); 1e-7 also covers a one-ulp float32 disagreement.
+DEFAULT_WELD_TOL_REL = 1e-7
+#: A face is degenerate (zero area) when its height (2 area / longest edge) is at
+#: most this fraction of the bounding-box diagonal: round-off, not a length scale,
+#: so genuine slivers (a 1e-9-high fan triangle) survive with usable normals.
+DEGENERATE_HEIGHT_REL = 1e-12
+
+FLUID_SIDES = ("outside", "inside")
+
+
+def format_point(p) -> str:
+    """A point as "(x, y, z)" with 6 significant digits, for messages."""
+    return "(" + ", ".join(f"{c:.6g}" for c in np.asarray(p, dtype=np.float64)) + ")"
+
+
+@dataclass
+class RawMesh:
+    """Triangles as read, before any cleaning, with where they came from."""
+
+    vertices: np.ndarray  # (V,3) f8
+    faces: np.ndarray  # (F,3) i8
+    source_name: str
+    source_sha256: str
+
+
+def array_sha256(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """SHA-256 of in-memory input (vertices as float64, faces as int64, C order)."""
+    digest = hashlib.sha256()
+    digest.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    return digest.hexdigest()
+
+
+def _as_arrays(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        v = np.asarray(vertices, dtype=np.float64)
+        f = np.asarray(faces)
+    except (TypeError, ValueError) as exc:
+        raise SphprepError(f"mesh arrays cannot be read as numbers ({exc}); pass vertices (V,3) and faces (F,3)") from None
+    if v.size == 0 or f.size == 0:
+        raise SphprepError("the mesh is empty (no vertices or no faces); give a mesh with at least one closed surface")
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise SphprepError(f"vertices must have shape (V, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3:
+        raise SphprepError(f"faces must be triangles of shape (F, 3), got {f.shape}; triangulate the mesh first")
+    if not np.issubdtype(f.dtype, np.integer):
+        if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
+            raise SphprepError("faces must hold integer vertex indices")
+    f = f.astype(np.int64)
+    if f.min() < 0 or f.max() >= len(v):
+        raise SphprepError(f"faces index vertices outside 0..{len(v) - 1}; the face list does not match the vertex list")
+    return v, f
+
+
+def load_mesh(source) -> RawMesh:
+    """Read triangles from a path (any format trimesh reads), a ``trimesh.Trimesh`` or a (vertices, faces) pair.
+
+    A file holding several solids or a scene graph is flattened into one mesh
+    (transforms applied).  Nothing is cleaned or merged here.
+    """
+    import trimesh
+
+    if isinstance(source, trimesh.Trimesh):
+        v, f = _as_arrays(source.vertices, source.faces)
+        return RawMesh(v, f, "<trimesh.Trimesh>", array_sha256(v, f))
+    if isinstance(source, tuple) and len(source) == 2:
+        v, f = _as_arrays(*source)
+        return RawMesh(v, f, "<arrays>", array_sha256(v, f))
+    if not isinstance(source, (str, os.PathLike)):
+        raise SphprepError(f"cannot prepare a mesh from {type(source).__name__}; give a file path, a trimesh.Trimesh or (vertices, faces)")
+    path = Path(source)
+    if not path.exists():
+        raise SphprepError(f"{path} does not exist")
+    if not path.is_file():
+        raise SphprepError(f"{path} is not a file")
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for unreadable input
+        reason = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
+        raise SphprepError(f"cannot read {path} as a mesh ({reason}); give a valid OBJ, STL, PLY, OFF, GLB or other trimesh format") from None
+    faces = getattr(loaded, "faces", None)
+    if not isinstance(loaded, trimesh.Trimesh) or faces is None or len(faces) == 0:
+        raise SphprepError(f"{path} holds no triangles (empty mesh or point cloud); give a mesh with closed surfaces")
+    v, f = _as_arrays(loaded.vertices, loaded.faces)
+    from .h5io import sha256_file
+
+    return RawMesh(v, f, path.name, sha256_file(path))
+
+
+# --------------------------------------------------------------------------- topology
+
+
+@dataclass
+class Topology:
+    """Edges of a triangle mesh in half-edge form.
+
+    Half-edge ``h = 3 f + k`` runs from ``faces[f, k]`` to ``faces[f, (k+1) % 3]``;
+    it is also the face corner at its start vertex.
+    """
+
+    start: np.ndarray  # (3F,) start vertex of each half-edge
+    end: np.ndarray  # (3F,) end vertex
+    edge_of: np.ndarray  # (3F,) undirected edge id of each half-edge
+    edges: np.ndarray  # (E,2) vertex pairs, sorted within the pair
+    edge_faces: np.ndarray  # (E,) number of faces using each edge
+    twin: np.ndarray  # (3F,) the other half-edge of a two-face edge, -1 otherwise
+
+    @property
+    def interior(self) -> np.ndarray:
+        """(M,2) half-edge pairs of the edges shared by exactly two faces."""
+        h = np.flatnonzero(self.twin >= 0)
+        h = h[h < self.twin[h]]
+        return np.stack([h, self.twin[h]], axis=1)
+
+
+def edge_topology(faces: np.ndarray, n_vertices: int) -> Topology:
+    """Half-edge topology of ``faces`` (vectorised; no loop over faces)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    start = faces.reshape(-1)
+    end = faces[:, [1, 2, 0]].reshape(-1)
+    lo, hi = np.minimum(start, end), np.maximum(start, end)
+    key = lo * np.int64(n_vertices) + hi
+    order = np.argsort(key, kind="stable")  # one sort serves edge ids, counts and twins
+    sk = key[order]
+    new_edge = np.ones(len(sk), dtype=bool)
+    new_edge[1:] = sk[1:] != sk[:-1]
+    first = np.flatnonzero(new_edge)
+    counts = np.diff(np.append(first, len(sk)))
+    edge_of = np.empty(len(sk), dtype=np.int64)
+    edge_of[order] = np.cumsum(new_edge) - 1
+    uniq = sk[first]
+    edges = np.stack([uniq // n_vertices, uniq % n_vertices], axis=1)
+    twin = np.full(len(start), -1, dtype=np.int64)
+    pair = np.flatnonzero(counts == 2)
+    a, b = order[first[pair]], order[first[pair] + 1]
+    twin[a], twin[b] = b, a
+    return Topology(start, end, edge_of, edges, counts, twin)
+
+
+# --------------------------------------------------------------------------- cleaning
+
+
+def weld_vertices(vertices: np.ndarray, tol: float) -> np.ndarray:
+    """Map each vertex to the representative of its cluster (points chained within ``tol``).
+
+    Exact duplicates are merged by sorting, the rest through a k-d tree; the
+    representative is the lowest-indexed vertex, so coordinates are never averaged.
+    Returns ``rep`` (V,) with ``rep[i] <= i``.
+    """
+    n = len(vertices)
+    order = np.lexsort(vertices.T[::-1])
+    sv = vertices[order]
+    new_group = np.ones(n, dtype=bool)
+    new_group[1:] = np.any(sv[1:] != sv[:-1], axis=1)
+    group = np.cumsum(new_group) - 1
+    group_of = np.empty(n, dtype=np.int64)
+    group_of[order] = group
+    n_groups = int(group[-1]) + 1
+    first = np.full(n_groups, n, dtype=np.int64)
+    np.minimum.at(first, group_of, np.arange(n))
+    if tol > 0 and n_groups > 1:
+        pts = vertices[first]
+        pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")
+        if len(pairs):
+            graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_groups, n_groups))
+            _, cluster = connected_components(graph, directed=False)
+            rep_of_cluster = np.full(cluster.max() + 1, n, dtype=np.int64)
+            np.minimum.at(rep_of_cluster, cluster, first)
+            first = rep_of_cluster[cluster]
+    return first[group_of]
+
+
+def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Drop unreferenced vertices; return new arrays and how many were dropped."""
+    used = np.zeros(len(vertices), dtype=bool)
+    used[faces.reshape(-1)] = True
+    new_index = np.cumsum(used) - 1
+    return vertices[used], new_index[faces], int(len(vertices) - used.sum())
+
+
+def _face_geometry(vertices, faces):
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    double_area = np.linalg.norm(cross, axis=1)
+    return tri, cross, double_area
+
+
+@dataclass
+class CleanMesh:
+    """A welded, cleaned, validated mesh with face normals pointing into the fluid."""
+
+    vertices: np.ndarray  # (V,3) f8
+    faces: np.ndarray  # (F,3) i8, oriented
+    topology: Topology
+    face_body: np.ndarray  # (F,) i8
+    n_bodies: int
+    body_closed: np.ndarray  # (B,) bool
+    body_depth: np.ndarray  # (B,) i8 nesting depth (closed bodies containing it)
+    open_edges: np.ndarray  # (K,2) i8
+    fluid: str
+    tolerances: dict
+    stats: dict
+    warnings: list = field(default_factory=list)
+
+
+def _refuse_nonfinite(v: np.ndarray) -> None:
+    bad = ~np.all(np.isfinite(v), axis=1)
+    if bad.any():
+        raise SphprepError(
+            f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex {int(np.flatnonzero(bad)[0])}); "
+            "fix or remove them in the mesh")
+
+
+def _fans_per_vertex(topo: Topology, n_vertices: int) -> np.ndarray:
+    """Number of edge-connected face fans around each vertex (1 for a manifold vertex)."""
+    n_half = len(topo.start)
+    pairs = topo.interior
+    h1, h2 = pairs[:, 0], pairs[:, 1]
+    nxt = lambda h: 3 * (h // 3) + (h + 1) % 3  # noqa: E731
+    # Corner of a face at a vertex = the half-edge starting there.  For the two faces
+    # of an interior edge (a, b), link their corners at a and their corners at b.
+    same_dir = topo.start[h1] == topo.start[h2]
+    a1, b1 = h1, nxt(h1)
+    a2 = np.where(same_dir, h2, nxt(h2))
+    b2 = np.where(same_dir, nxt(h2), h2)
+    rows = np.concatenate([a1, b1])
+    cols = np.concatenate([a2, b2])
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_half, n_half))
+    n_comp, comp = connected_components(graph, directed=False)
+    # corners are only ever linked at the same vertex, so each component (fan) has one vertex
+    fan_vertex = np.empty(n_comp, dtype=np.int64)
+    fan_vertex[comp] = topo.start
+    return np.bincount(fan_vertex, minlength=n_vertices)
+
+
+def _winding_flips(topo: Topology, n_faces: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Which faces to reverse so that every body is consistently wound.
+
+    Returns (flip (F,) bool, body label per face (F,), number of bodies).
+    A spanning forest (breadth-first from one face per body) fixes the relative
+    orientation; the parity along each tree path is accumulated by pointer
+    jumping, so there is no loop over faces.
+    """
+    pairs = topo.interior
+    f1, f2 = pairs[:, 0] // 3, pairs[:, 1] // 3
+    inconsistent = topo.start[pairs[:, 0]] == topo.start[pairs[:, 1]]
+    graph = coo_matrix((np.ones(len(f1)), (f1, f2)), shape=(n_faces, n_faces))
+    n_bodies, body = connected_components(graph, directed=False)
+    root = n_faces
+    seeds = np.unique(body, return_index=True)[1]
+    rows = np.concatenate([f1, np.full(len(seeds), root)])
+    cols = np.concatenate([f2, seeds])
+    forest = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_faces + 1, n_faces + 1)).tocsr()
+    _, pred = breadth_first_order(forest, root, directed=False, return_predecessors=True)
+    pred = pred.astype(np.int64)
+    pred[root] = root
+    # Parity of each tree edge (pred[f], f): 1 when the two faces are wound inconsistently.
+    n = n_faces + 1
+    keys = np.concatenate([np.minimum(f1, f2) * n + np.maximum(f1, f2)])
+    order = np.argsort(keys)
+    keys, inc = keys[order], inconsistent[order]
+    child = np.arange(n_faces)
+    parent = pred[:n_faces]
+    acc = np.zeros(n, dtype=bool)
+    real = parent != root
+    k = np.minimum(parent[real], child[real]) * n + np.maximum(parent[real], child[real])
+    acc[child[real]] = inc[np.searchsorted(keys, k)]
+    anc = pred.copy()
+    while np.any(anc != root):
+        acc = acc ^ acc[anc]
+        anc = anc[anc]
+    return acc[:n_faces], body.astype(np.int64), int(n_bodies)
+
+
+def winding_numbers(points: np.ndarray, triangles: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
+    """Generalised winding number of each point with respect to oriented triangles (M,3,3).
+
+    Sum of signed solid angles (Van Oosterom & Strackee) over 4 pi; vectorised
+    over (point, triangle) pairs in bounded chunks.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    out = np.zeros(len(points))
+    if len(points) == 0 or len(triangles) == 0:
+        return out
+    step = max(1, chunk // len(triangles))
+    for s in range(0, len(points), step):
+        p = points[s:s + step, None, None, :]
+        r = triangles[None, :, :, :] - p  # (n, M, 3, 3)
+        a, b, c = r[..., 0, :], r[..., 1, :], r[..., 2, :]
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        num = np.einsum("...i,...i", a, np.cross(b, c))
+        den = la * lb * lc + np.einsum("...i,...i", a, b) * lc + np.einsum("...i,...i", a, c) * lb \
+            + np.einsum("...i,...i", b, c) * la
+        out[s:s + step] = (2.0 * np.arctan2(num, den)).sum(axis=1) / (4.0 * np.pi)
+    return out
+
+
+def _signed_volumes(vertices, faces, body, n_bodies):
+    tri = vertices[faces]
+    # Volumes about each body's own centroid keep round-off small for bodies far from the origin.
+    centre = np.zeros((n_bodies, 3))
+    counts = np.bincount(body, minlength=n_bodies).astype(np.float64)
+    for k in range(3):
+        centre[:, k] = np.bincount(body, weights=tri[:, :, k].mean(axis=1), minlength=n_bodies) / counts
+    t = tri - centre[body][:, None, :]
+    six_v = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2]))
+    return np.bincount(body, weights=six_v, minlength=n_bodies) / 6.0
+
+
+def _nesting_depth(vertices, faces, body, n_bodies, body_closed, double_area):
+    """How many other closed bodies contain each body (tested at its largest face's centroid)."""
+    depth = np.zeros(n_bodies, dtype=np.int64)
+    if n_bodies < 2:
+        return depth
+    big = np.full(n_bodies, -1, dtype=np.int64)
+    order = np.lexsort((double_area, body))  # last face of each body in this order is its largest
+    last = np.flatnonzero(np.r_[body[order][1:] != body[order][:-1], True])
+    big[body[order][last]] = order[last]
+    probe = vertices[faces[big]].mean(axis=1)
+    tri_all = vertices[faces]
+    lo = np.full((n_bodies, 3), np.inf)
+    hi = np.full((n_bodies, 3), -np.inf)
+    for k in range(3):
+        np.minimum.at(lo[:, k], body, tri_all[:, :, k].min(axis=1))
+        np.maximum.at(hi[:, k], body, tri_all[:, :, k].max(axis=1))
+    by_body = np.argsort(body, kind="stable")
+    bounds = np.searchsorted(body[by_body], np.arange(n_bodies + 1))
+    for b in np.flatnonzero(body_closed):  # loop over bodies (few), vectorised over their faces
+        inside_box = np.all((probe >= lo[b]) & (probe <= hi[b]), axis=1)
+        inside_box[b] = False
+        cand = np.flatnonzero(inside_box)
+        if len(cand) == 0:
+            continue
+        tri = tri_all[by_body[bounds[b]:bounds[b + 1]]]
+        w = winding_numbers(probe[cand], tri)
+        depth[cand[np.abs(w) > 0.5]] += 1
+    return depth
+
+
+def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = None,
+               allow_open: bool = False) -> CleanMesh:
+    """Weld, clean, validate and orient ``raw`` so that face normals point into the fluid.
+
+    Raises SphprepError for anything that cannot be a closed boundary (see the
+    module docstring); with ``allow_open`` an open mesh is kept and its
+    boundary edges are recorded and warned about.
+    """
+    if fluid not in FLUID_SIDES:
+        raise SphprepError(f"fluid must be 'outside' (an obstacle) or 'inside' (a container), not {fluid!r}")
+    v, f = raw.vertices, raw.faces
+    _refuse_nonfinite(v)
+    n_in_vertices, n_in_faces = len(v), len(f)
+    v, f, unreferenced_in = _compact(v, f)
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    if weld_tol is None:
+        tol = DEFAULT_WELD_TOL_REL * diag
+        tol_rel = DEFAULT_WELD_TOL_REL
+    else:
+        tol = float(weld_tol)
+        if not np.isfinite(tol) or tol < 0:
+            raise SphprepError(f"weld tolerance must be a finite length >= 0, got {weld_tol}")
+        tol_rel = None
+    height_tol = DEGENERATE_HEIGHT_REL * diag
+
+    rep = weld_vertices(v, tol)
+    f = rep[f]
+    n_before_weld = len(v)
+    v, f, _ = _compact(v, f)
+    welded = n_before_weld - len(v)
+
+    # Degenerate faces: a repeated vertex after welding, or height below tolerance (collinear).
+    _, cross, double_area = _face_geometry(v, f)
+    tri = v[f]
+    longest = np.max(np.linalg.norm(tri - tri[:, [1, 2, 0]], axis=2), axis=1)
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        degenerate = repeated | ~(double_area > height_tol * longest)
+    f = f[~degenerate]
+    n_degenerate = int(degenerate.sum())
+    if len(f) == 0:
+        raise SphprepError("the mesh is empty after removing degenerate (zero-area) faces; it has no surface to use")
+    # Duplicate faces (same three vertices, either winding): keep the first.
+    sf = np.sort(f, axis=1)
+    order = np.lexsort(sf.T[::-1])
+    same = np.all(sf[order[1:]] == sf[order[:-1]], axis=1)
+    keep = np.ones(len(f), dtype=bool)
+    keep[order[1:][same]] = False  # lexsort is stable: the first occurrence stays
+    n_duplicate = int(len(f) - keep.sum())
+    f = f[keep]
+    v, f, unreferenced_clean = _compact(v, f)
+
+    topo = edge_topology(f, len(v))
+    over = np.flatnonzero(topo.edge_faces > 2)
+    if len(over):
+        where = v[topo.edges[over[0]]].mean(axis=0)
+        raise SphprepError(
+            f"{len(over)} non-manifold edges (shared by more than two faces), e.g. at {format_point(where)}; "
+            "bodies touch or overlap along edges there: separate them or repair the mesh")
+    fans = _fans_per_vertex(topo, len(v))
+    bad_v = np.flatnonzero(fans > 1)
+    if len(bad_v):
+        raise SphprepError(
+            f"{len(bad_v)} non-manifold vertices (two sheets touching at one vertex), e.g. at {format_point(v[bad_v[0]])}; "
+            "separate the touching parts or repair the mesh")
+
+    flip, body, n_bodies = _winding_flips(topo, len(f))
+    f = np.where(flip[:, None], f[:, [0, 2, 1]], f)
+    topo = edge_topology(f, len(v))
+    pairs = topo.interior
+    clash = topo.start[pairs[:, 0]] == topo.start[pairs[:, 1]]
+    if clash.any():
+        where = v[topo.edges[topo.edge_of[pairs[clash][0, 0]]]].mean(axis=0)
+        raise SphprepError(
+            f"the surface is non-orientable (like a Moebius strip): {int(clash.sum())} edges cannot be wound "
+            f"consistently, e.g. at {format_point(where)}; such a surface cannot separate fluid from solid")
+
+    open_ids = np.flatnonzero(topo.edge_faces == 1)
+    open_edges = topo.edges[open_ids]
+    warnings: list[str] = []
+    if len(open_edges):
+        n_holes, _, largest, centre = _holes(v, open_edges)
+        where = f"{n_holes} holes, the largest ({largest} edges) around {format_point(centre)}"
+        if not allow_open:
+            raise SphprepError(
+                f"the mesh is open: {len(open_edges)} boundary edges in {where}; close the holes, or pass "
+                "--allow-open (allow_open=True) to keep them as open edges")
+        warnings.append(
+            f"open mesh: {len(open_edges)} boundary edges in {where}; open edges are outside the model "
+            "(DESIGN §5) and bodies with holes are oriented by their signed volume, which may be wrong")
+
+    body_open = np.zeros(n_bodies, dtype=bool)
+    if len(open_ids):
+        h_open = np.flatnonzero(topo.edge_faces[topo.edge_of] == 1)
+        body_open[np.unique(body[h_open // 3])] = True
+    body_closed = ~body_open
+    _, _, double_area = _face_geometry(v, f)
+    volume = _signed_volumes(v, f, body, n_bodies)
+    depth = _nesting_depth(v, f, body, n_bodies, body_closed, double_area)
+    # Normals out of the bodies (positive volume) where the inside of the body is solid.
+    solid_inside = (depth % 2 == 0) if fluid == "outside" else (depth % 2 == 1)
+    want_sign = np.where(solid_inside, 1.0, -1.0)
+    reverse = np.sign(volume) != want_sign
+    if reverse.any():
+        rf = reverse[body]
+        f = np.where(rf[:, None], f[:, [0, 2, 1]], f)
+        topo = edge_topology(f, len(v))
+    flat = np.flatnonzero(np.abs(volume) <= 1e-12 * diag ** 3)
+    if len(flat):
+        warnings.append(f"{len(flat)} bodies enclose (almost) no volume, so their orientation is arbitrary "
+                        f"(first: body {int(flat[0])})")
+
+    stats = {
+        "input_vertices": int(n_in_vertices),
+        "input_faces": int(n_in_faces),
+        "unreferenced_vertices": int(unreferenced_in + unreferenced_clean),
+        "welded_vertices": int(welded),
+        "degenerate_faces": n_degenerate,
+        "duplicate_faces": n_duplicate,
+        "removed_faces": n_degenerate + n_duplicate,
+        "bbox_diagonal": diag,
+    }
+    tolerances = {
+        "weld_tol": tol,
+        "weld_tol_rel_diagonal": tol_rel,
+        "degenerate_height_tol": height_tol,
+    }
+    return CleanMesh(v, f, topo, body, n_bodies, body_closed, depth, open_edges, fluid, tolerances, stats, warnings)
+
+
+def _holes(vertices, open_edges):
+    """Boundary loops of an open mesh: (count, loop of each edge, size of the largest, its centre)."""
+    nv = len(vertices)
+    graph = coo_matrix((np.ones(len(open_edges)), (open_edges[:, 0], open_edges[:, 1])), shape=(nv, nv))
+    _, comp = connected_components(graph, directed=False)
+    loop = comp[open_edges[:, 0]]
+    labels, loop, sizes = np.unique(loop, return_inverse=True, return_counts=True)
+    big = int(np.argmax(sizes))
+    centre = vertices[open_edges[loop == big].reshape(-1)].mean(axis=0)
+    return len(labels), loop, int(sizes[big]), centre
