@@ -213,3 +213,50 @@ def test_cone_core_plus_residual_is_exact_at_a_box_corner():
     assert np.max(np.abs((value - exact)[far])) < 1e-9
     # inside it the residual is a genuine correction, not noise
     assert np.max(np.abs((value - exact)[r < 0.5 * H])) > 1e-3
+
+
+# ---- with tables: the error is the tables' interpolation error ---------------------------
+@pytest.fixture(scope="module")
+def l_prism_with_tables():
+    from sphprep import bake_tables
+
+    sc = scene_of(meshgen.l_prism(), "outside", h=H)
+    return sc, bake_tables(H, scene=sc, progress=None)
+
+
+def test_scene_tables_meet_1e_4_on_the_l_prism(l_prism_with_tables):
+    sc, tables = l_prism_with_tables
+    pts = np.vstack([band_points(sc, H, 6000, seed=21), sc.vertex_position, sc.edge_points.mean(axis=1)])
+    err = np.abs(Boundary(sc, tables).gamma(pts) - reference.gamma(sc, pts, H))
+    assert err.max() < 1e-4
+
+
+def test_generic_tables_meet_1e_3_on_box_scenes():
+    for mesh, fluid in ((meshgen.box(), "inside"), (meshgen.l_prism(), "outside"),
+                        (meshgen.l_prism(), "inside")):
+        sc = scene_of(mesh, fluid, h=H)
+        pts = np.vstack([band_points(sc, H, 4000, seed=22), sc.vertex_position])
+        err = np.abs(Boundary(sc).gamma(pts) - reference.gamma(sc, pts, H))
+        assert err.max() < 1e-3, (fluid, err.max())
+
+
+def test_table_gradient_consistent_with_gamma_and_reference(l_prism_with_tables):
+    sc, tables = l_prism_with_tables
+    b = Boundary(sc, tables)
+    pts = band_points(sc, H, 500, seed=23, fluid_only=True)
+    g = b.gamma_gradient(pts)
+    eps = 1e-5 * H
+    fd = np.stack([(b.gamma(pts + eps * e) - b.gamma(pts - eps * e)) / (2 * eps) for e in np.eye(3)], axis=1)
+    # the interpolants are C2 inside cells; a central difference straddling a feature's entry
+    # into the sphere sees the tables' own error divided by the step, so compare robustly
+    assert np.quantile(np.abs(g - fd).max(axis=1), 0.99) < 1e-3 / H
+    ref = reference.gamma_gradient(sc, pts, H)
+    assert np.max(np.abs(g - ref)) < 2e-3 / H
+
+
+def test_kernel_or_h_mismatch_is_refused():
+    from sphprep import default_tables
+
+    sc = scene_of(meshgen.box(), "inside", h=H)
+    with pytest.raises(SphprepError, match="h"):
+        Boundary(sc, default_tables("poly6", h=2 * H))

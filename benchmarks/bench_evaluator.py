@@ -1,0 +1,195 @@
+"""Evaluator acceptance figures (issue 5): accuracy against the exact reference, and speed.
+
+    python benchmarks/bench_evaluator.py accuracy [--points 100000]   # scene + generic tables, 9 scenes x 2 poses
+    python benchmarks/bench_evaluator.py real                          # fandisk, bunny, spot at 2 values of h
+    python benchmarks/bench_evaluator.py speed [--particles 1000000]   # unit box container, h = 0.05
+
+Prints Markdown tables; writes out/bench_evaluator/*.json. Not a test: the numbers go into the
+README and the closing note.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+import meshgen  # noqa: E402
+
+from sphprep import Boundary, bake_tables, prepare_mesh, reference  # noqa: E402
+
+OUT = ROOT / "out" / "bench_evaluator"
+SHAPES = {
+    "box container": (meshgen.box, "inside"),
+    "box obstacle": (meshgen.box, "outside"),
+    "L-prism": (meshgen.l_prism, "outside"),
+    "L-prism container": (meshgen.l_prism, "inside"),
+    "prism 30 deg": (lambda: meshgen.triangle_prism(30.0), "outside"),
+    "prism 150 deg": (lambda: meshgen.triangle_prism(150.0), "outside"),
+    "pyramid": (meshgen.pyramid, "outside"),
+    "pyramid pit": (meshgen.pyramid, "inside"),
+    "octahedron": (meshgen.octahedron, "outside"),
+}
+BOX_LIKE = {"box container", "box obstacle", "L-prism", "L-prism container"}
+
+
+def random_rotation(rng):
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+def sample_points(scene, h, n, rng):
+    """n points uniform in the band within h of the surface (both sides), plus points exactly on
+    faces (random barycentric), on edges (random along them) and at every shared vertex."""
+    ref = reference.Reference(scene.vertices, scene.faces, h)
+    lo, hi = scene.vertices.min(0) - h, scene.vertices.max(0) + h
+    kept = []
+    total = 0
+    while total < n:
+        p = rng.uniform(lo, hi, (4 * n, 3))
+        g = ref.gamma(p)
+        p = p[(g > 0) & (g < 1)]
+        kept.append(p)
+        total += len(p)
+    band = np.vstack(kept)[:n]
+    tri = scene.vertices[scene.faces]
+    w = rng.dirichlet(np.ones(3), 2000)
+    faces = np.einsum("nk,nkd->nd", w, tri[rng.integers(0, len(tri), 2000)])
+    e = scene.edge_points[rng.integers(0, len(scene.edge_points), 2000)]
+    t = rng.uniform(0, 1, (2000, 1))
+    edges = e[:, 0] + t * (e[:, 1] - e[:, 0])
+    return np.vstack([band, faces, edges, scene.vertex_position]), ref
+
+
+def min_vertex_distance(points, vertices):
+    d = np.full(len(points), np.inf)
+    for v in vertices:
+        d = np.minimum(d, np.linalg.norm(points - v, axis=1))
+    return d
+
+
+def accuracy(n_points: int) -> list[dict]:
+    rng = np.random.default_rng(5)
+    h = 0.25
+    rows = []
+    for name, (make, fluid) in SHAPES.items():
+        for posed in (False, True):
+            v, f = make()
+            if posed:
+                v = v @ random_rotation(rng).T + np.array([1.0e3, -2.0e3, 7.0e2])
+            scene = prepare_mesh(trimesh.Trimesh(v, f, process=False), fluid=fluid, h=h)
+            pts, ref = sample_points(scene, h, n_points, rng)
+            exact = ref.gamma(pts)
+            t0 = time.perf_counter()
+            tables = bake_tables(h, scene=scene, progress=None)
+            bake_s = time.perf_counter() - t0
+            err_scene = np.abs(Boundary(scene, tables).gamma(pts) - exact)
+            err_gen = np.abs(Boundary(scene, h=h).gamma(pts) - exact)
+            # generic tables carry residuals for orthogonal vertices only
+            ortho = orthogonal_vertex_mask(scene)
+            other = scene.vertex_position[~ortho]
+            far = min_vertex_distance(pts, other) > 1.5 * h if len(other) else np.ones(len(pts), bool)
+            row = {"scene": name, "posed": posed, "points": int(len(pts)), "bake_seconds": bake_s,
+                   "scene_max": float(err_scene.max()), "scene_p99": float(np.quantile(err_scene, 0.99)),
+                   "scene_rms": float(np.sqrt(np.mean(err_scene**2))),
+                   "generic_max": float(err_gen.max()),
+                   "generic_max_far": float(err_gen[far].max()) if far.any() else None,
+                   "generic_max_near": float(err_gen[~far].max()) if (~far).any() else None,
+                   "box_like": name in BOX_LIKE}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
+
+
+def orthogonal_vertex_mask(scene):
+    from sphprep.lookup import orthogonal_octants, vertex_cones
+
+    cones = vertex_cones(scene)
+    return np.array([orthogonal_octants(r, n) is not None for (_, r, n) in cones], bool)
+
+
+def real_meshes() -> list[dict]:
+    meshes = ROOT.parent / "shared" / "meshes"
+    rng = np.random.default_rng(7)
+    rows = []
+    for name in ("fandisk.obj", "bunny.off", "spot.ply"):
+        path = meshes / name
+        if not path.exists():
+            print(f"skip {name}: not found")
+            continue
+        scene = prepare_mesh(path)
+        edges = np.linalg.norm(scene.vertices[scene.faces[:, 1]] - scene.vertices[scene.faces[:, 0]], axis=1)
+        mean_edge = float(edges.mean())
+        for factor in (1.0, 4.0):
+            h = factor * mean_edge
+            pts, ref = sample_points(scene, h, 20000, rng)
+            exact = ref.gamma(pts)
+            for label, make in (("generic", lambda: Boundary(scene, h=h)),
+                                ("scene", lambda: Boundary(scene, bake_tables(h, scene=scene, progress=None)))):
+                t0 = time.perf_counter()
+                try:
+                    b = make()
+                except Exception as exc:  # report, never hide
+                    rows.append({"mesh": name, "h": h, "tables": label, "error": str(exc)})
+                    print(rows[-1], flush=True)
+                    continue
+                setup = time.perf_counter() - t0
+                err = np.abs(b.gamma(pts) - exact)
+                rows.append({"mesh": name, "h_over_mean_edge": factor, "h": h, "tables": label,
+                             "setup_seconds": setup, "points": int(len(pts)),
+                             "max": float(err.max()), "p99": float(np.quantile(err, 0.99)),
+                             "rms": float(np.sqrt(np.mean(err**2)))})
+                print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def speed(n: int) -> dict:
+    h = 0.05
+    v, f = meshgen.box()
+    scene = prepare_mesh(trimesh.Trimesh(v, f, process=False), fluid="inside", h=h)
+    t0 = time.perf_counter()
+    b = Boundary(scene)
+    setup = time.perf_counter() - t0
+    x = np.random.default_rng(0).uniform(0, 1, (n, 3))
+    runs = {}
+    for label, grad in (("gamma", False), ("gamma+gradient", True)):
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            b.evaluate(x, gradient=grad)
+            times.append(time.perf_counter() - t0)
+        runs[label] = {"median_s": float(np.median(times)), "min_s": float(min(times)), "max_s": float(max(times)),
+                       "particles_per_s": n / float(np.median(times))}
+    ref = reference.Reference(scene.vertices, scene.faces, h)
+    m = min(n, 100_000)
+    t0 = time.perf_counter()
+    ref.gamma(x[:m])
+    ref_s = (time.perf_counter() - t0) * n / m
+    out = {"particles": n, "setup_s": setup, "runs": runs, "reference_s_per_n": ref_s,
+           "reference_particles_per_s": n / ref_s,
+           "ratio_gamma": ref_s / runs["gamma"]["median_s"],
+           "ratio_gamma_gradient": ref_s / runs["gamma+gradient"]["median_s"]}
+    print(json.dumps(out, indent=1))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("what", choices=["accuracy", "real", "speed"])
+    ap.add_argument("--points", type=int, default=100_000)
+    ap.add_argument("--particles", type=int, default=1_000_000)
+    a = ap.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    result = {"accuracy": lambda: accuracy(a.points), "real": real_meshes, "speed": lambda: speed(a.particles)}[a.what]()
+    (OUT / f"{a.what}.json").write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
