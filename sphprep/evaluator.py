@@ -337,7 +337,19 @@ class Boundary:
                 tables = default_tables(kernel or "poly6", h=hh)
             check_compatible(scene, tables)
             blocks = TableBlocks(scene, tables)
+            uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
+            if tables.scope == "generic" and uncovered:
+                import warnings
+
+                warnings.warn(
+                    f"{uncovered} of {len(blocks.vertex_support)} shared vertices are not orthogonal corners "
+                    "or saddles, so the generic tables carry no residual for them: within about 1.5 h of "
+                    "them gamma can be off by up to ~0.5; bake scene tables (sphprep tables --scene) for "
+                    "exact results", stacklevel=2)
+            self.uncovered_vertices = uncovered
         self.blocks = blocks
+        if not hasattr(self, "uncovered_vertices"):
+            self.uncovered_vertices = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
         self.h = float(blocks.h)
         self.kernel = getattr(blocks, "kernel", kernel)
         self.scene = scene

@@ -260,3 +260,14 @@ def test_kernel_or_h_mismatch_is_refused():
     sc = scene_of(meshgen.box(), "inside", h=H)
     with pytest.raises(SphprepError, match="h"):
         Boundary(sc, default_tables("poly6", h=2 * H))
+
+
+def test_generic_tables_warn_about_vertices_they_cannot_correct():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Boundary(scene_of(meshgen.box(), "inside", h=H))  # all corners orthogonal: no warning
+    with pytest.warns(UserWarning, match="5 of 5 shared vertices"):
+        b = Boundary(scene_of(meshgen.pyramid(), "outside", h=H))
+    assert b.uncovered_vertices == 5

@@ -101,7 +101,13 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
     scene = load_scene(scene_file)
     tables = load_tables(tables_file) if tables_file else None
     x = read_particles(particles, dataset)
-    boundary = Boundary(scene, tables, h=h, kernel=kernel)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        boundary = Boundary(scene, tables, h=h, kernel=kernel)
+    for w in caught:
+        click.echo(f"sphprep: warning: {w.message}", err=True)
     t0 = time.perf_counter()
     result = boundary.evaluate(x, gradient=gradient, diagnostics=True)
     seconds = time.perf_counter() - t0
@@ -116,6 +122,7 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
         "seconds": seconds,
         "h": boundary.h,
         "kernel": boundary.kernel,
+        "vertices_without_residual": boundary.uncovered_vertices,
     }
     if compare:
         from .. import reference
