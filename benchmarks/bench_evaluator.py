@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 import meshgen  # noqa: E402
 
 from sphprep import Boundary, bake_tables, prepare_mesh, reference  # noqa: E402
+from sphprep.integrals import ExactBlocks  # noqa: E402
 
 OUT = ROOT / "out" / "bench_evaluator"
 SHAPES = {
@@ -129,21 +130,21 @@ def real_meshes() -> list[dict]:
         mean_edge = float(edges.mean())
         for factor in (1.0, 4.0):
             h = factor * mean_edge
-            pts, ref = sample_points(scene, h, 20000, rng)
+            pts, ref = sample_points(scene, h, 5000, rng)
             exact = ref.gamma(pts)
-            for label, make in (("generic", lambda: Boundary(scene, h=h)),
-                                ("scene", lambda: Boundary(scene, bake_tables(h, scene=scene, progress=None)))):
+            # scene tables would need one |cone| table per vertex (every vertex of a curved mesh is
+            # its own shape, 2-3 s each to bake): too slow here, so the exact cone stands in for
+            # them (alg1-exact: the model's own error) next to the generic tables (no residuals)
+            for label, make in (("generic tables", lambda: Boundary(scene, h=h)),
+                                ("alg1-exact", lambda: Boundary(scene, blocks=ExactBlocks(scene, "poly6", h)))):
                 t0 = time.perf_counter()
-                try:
-                    b = make()
-                except Exception as exc:  # report, never hide
-                    rows.append({"mesh": name, "h": h, "tables": label, "error": str(exc)})
-                    print(rows[-1], flush=True)
-                    continue
+                b = make()
                 setup = time.perf_counter() - t0
+                t0 = time.perf_counter()
                 err = np.abs(b.gamma(pts) - exact)
-                rows.append({"mesh": name, "h_over_mean_edge": factor, "h": h, "tables": label,
-                             "setup_seconds": setup, "points": int(len(pts)),
+                run_s = time.perf_counter() - t0
+                rows.append({"mesh": name, "h_over_mean_edge": factor, "h": h, "method": label,
+                             "setup_seconds": setup, "seconds": run_s, "points": int(len(pts)),
                              "max": float(err.max()), "p99": float(np.quantile(err, 0.99)),
                              "rms": float(np.sqrt(np.mean(err**2)))})
                 print(json.dumps(rows[-1]), flush=True)

@@ -383,13 +383,10 @@ class Boundary:
         local = np.arange(len(vf)) - offs[owner]
         nxt = offs[owner] + (local + 1) % np.maximum(val[owner], 1)
         prv = offs[owner] + (local - 1) % np.maximum(val[owner], 1)
-        # ray k: unit direction of edge e_k away from the vertex
-        ep = self._edge_pts[ve]  # (M,2,3)
-        vp = self._vpos[owner]
-        far_end = np.where((np.linalg.norm(ep[:, 0] - vp, axis=1) < np.linalg.norm(ep[:, 1] - vp, axis=1))[:, None],
-                           ep[:, 1], ep[:, 0])
-        rays = far_end - vp
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+        # ray k: the line of facets f_{k-1} and f_k through the vertex, away from it
+        from .lookup import vertex_rays
+
+        rays = vertex_rays(sc)
         nk = self._fn[vf]
         nxt_ray = rays[nxt]
         ang = np.arctan2(_dot(np.cross(rays, nxt_ray), nk), _dot(rays, nxt_ray)) % (2 * np.pi)

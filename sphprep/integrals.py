@@ -385,6 +385,7 @@ class ExactBlocks:
                 raise SphprepError("vertex_support must hold finite radii >= 0 (0 = no residual for that vertex)")
         self.vertex_support = support
         self._cones: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._rays: np.ndarray | None = None
 
     def plane(self, d):
         """(S1(d), dS1/dd) for signed distances d (world units)."""
@@ -410,20 +411,14 @@ class ExactBlocks:
             if not 0 <= vid < offsets.size - 1:
                 raise SphprepError(f"vertex id {vid} is out of range [0, {offsets.size - 1})")
             apex = np.asarray(sc.vertex_position, dtype=np.float64)[vid]
+            if self._rays is None:
+                from .lookup import vertex_rays
+
+                self._rays = vertex_rays(sc)  # the same cone geometry the evaluator and the baker use
             ring = slice(int(offsets[vid]), int(offsets[vid + 1]))
-            edges = np.asarray(sc.vertex_edges)[ring]
-            facets = np.asarray(sc.vertex_facets)[ring]
-            points = np.asarray(sc.edge_points, dtype=np.float64)[edges]  # (n, 2, 3)
-            ends = np.asarray(sc.edge_vertices)[edges]  # (n, 2)
-            here = int(np.asarray(sc.vertex_index)[vid])
-            # the far end of each edge: the end point that is not this mesh vertex
-            far = np.where((ends[:, 0] == here)[:, None], points[:, 1], points[:, 0])
-            rays = far - apex
-            norm = np.linalg.norm(rays, axis=1)
-            if np.any(norm <= 0.0) or np.any(~((ends[:, 0] == here) | (ends[:, 1] == here))):
-                raise SphprepError(f"shared vertex {vid}: its incident edges do not start at the vertex; rebuild the scene")
-            normals = np.asarray(sc.facet_normal, dtype=np.float64)[facets]
-            self._cones[vid] = (apex, rays / norm[:, None], normals)
+            rays = self._rays[ring]
+            normals = np.asarray(sc.facet_normal, dtype=np.float64)[np.asarray(sc.vertex_facets)[ring]]
+            self._cones[vid] = (apex, rays, normals)
         return self._cones[vid]
 
     def cone(self, vertex_ids, points):

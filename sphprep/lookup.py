@@ -344,31 +344,50 @@ class EdgeLookup:
 # vertex geometry
 # ---------------------------------------------------------------------------------------------
 
-def vertex_cones(scene: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(apex (3,), rays (n,3), normals (n,3)) of every shared vertex, in the cyclic order of the scene.
+def vertex_rays(scene: Any) -> np.ndarray:
+    """Unit ray of every (shared vertex, incident edge e_k), flat in the scene's CSR order.
 
-    Ray k is the unit direction of edge e_k away from the vertex; normal k the
-    fluid normal of facet f_k (the input of ``integrals.cone_solid``).
+    The ray is the intersection line of the planes of facets f_{k-1} and f_k (oriented along the
+    edge, away from the vertex), not the edge segment's own direction: facets merged within the
+    coplanar tolerance are not exactly planar, and the cone must be built from the same planes
+    the plane and edge terms use, or its sectors would not be planar. Falls back to the segment
+    direction where the two planes are parallel to rounding.
     """
+    offsets = np.asarray(scene.vertex_offsets, dtype=np.int64)
+    facets = np.asarray(scene.vertex_facets, dtype=np.int64)
+    edges = np.asarray(scene.vertex_edges, dtype=np.int64)
+    positions = np.asarray(scene.vertex_position, dtype=np.float64).reshape(-1, 3)
+    if len(edges) == 0:
+        return np.zeros((0, 3))
+    valence = np.diff(offsets)
+    owner = np.repeat(np.arange(len(valence)), valence)
+    local = np.arange(len(edges)) - offsets[owner]
+    prev = offsets[owner] + (local - 1) % valence[owner]
+    ends = np.asarray(scene.edge_points, dtype=np.float64).reshape(-1, 2, 3)[edges]
+    apex = positions[owner]
+    d0 = np.linalg.norm(ends[:, 0] - apex, axis=1)
+    d1 = np.linalg.norm(ends[:, 1] - apex, axis=1)
+    along = np.where((d0 < d1)[:, None], ends[:, 1], ends[:, 0]) - apex
+    along /= np.linalg.norm(along, axis=1, keepdims=True)
+    fn = np.asarray(scene.facet_normal, dtype=np.float64)
+    line = np.cross(fn[facets[prev]], fn[facets])
+    norm = np.linalg.norm(line, axis=1)
+    ok = norm > 1e-12
+    line[ok] /= norm[ok, None]
+    line[ok] *= np.sign(np.einsum("ij,ij->i", line[ok], along[ok]))[:, None]
+    return np.where(ok[:, None], line, along)
+
+
+def vertex_cones(scene: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(apex (3,), rays (n,3), normals (n,3)) of every shared vertex, in the cyclic order of the scene
+    (the input of ``integrals.cone_solid``; rays from :func:`vertex_rays`, normals of facets f_k)."""
     offsets = np.asarray(scene.vertex_offsets)
     facets = np.asarray(scene.vertex_facets)
-    edges = np.asarray(scene.vertex_edges)
     positions = np.asarray(scene.vertex_position, dtype=np.float64)
-    edge_points = np.asarray(scene.edge_points, dtype=np.float64).reshape(-1, 2, 3)
     facet_normal = np.asarray(scene.facet_normal, dtype=np.float64)
-    cones = []
-    for s in range(len(positions)):
-        sl = slice(offsets[s], offsets[s + 1])
-        e = edges[sl]
-        ends = edge_points[e]  # (n, 2, 3)
-        # the end away from the vertex (as the evaluator does; edge_vertices would do for clean meshes)
-        d0 = np.linalg.norm(ends[:, 0] - positions[s], axis=1)
-        d1 = np.linalg.norm(ends[:, 1] - positions[s], axis=1)
-        far = np.where((d0 < d1)[:, None], ends[:, 1], ends[:, 0])
-        rays = far - positions[s]
-        rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-        cones.append((positions[s], rays, facet_normal[facets[sl]]))
-    return cones
+    rays = vertex_rays(scene)
+    return [(positions[s], rays[offsets[s]:offsets[s + 1]], facet_normal[facets[offsets[s]:offsets[s + 1]]])
+            for s in range(len(positions))]
 
 
 def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:
