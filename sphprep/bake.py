@@ -805,7 +805,15 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         floor = tol if tol is not None else LEAVE_OUT_FLOOR
         kept = []
         left = 0
+        from .lookup import cone_problem
+
         for k, (rays, normals, first) in enumerate(reps):
+            members = int(np.sum(shape_of == k))
+            problem = cone_problem(rays, normals)
+            if problem is not None:
+                left += members
+                notes.append(f"vertex shape {k} ({members} vertices): no table, {problem}; C_v is omitted there")
+                continue
             e = vedges[offsets[first]:offsets[first + 1]]
             convex, betas = convex_all[e], edge_beta[e]
             radius, biggest, _ = measure_residual(ctx.kernel, rays, normals, convex, betas, progress=ctx.progress,

@@ -383,9 +383,21 @@ class ExactBlocks:
                 ) from None
             if not np.all(np.isfinite(support)) or np.any(support < 0.0):
                 raise SphprepError("vertex_support must hold finite radii >= 0 (0 = no residual for that vertex)")
-        self.vertex_support = support
         self._cones: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._rays: np.ndarray | None = None
+        # a vertex whose cone cannot be integrated exactly (facets merged within the coplanar
+        # tolerance that do not meet in a line) gets no residual
+        from .lookup import cone_problem
+
+        self.vertex_problems = {}
+        for vid in np.flatnonzero(support > 0):
+            _, rays, normals = self.vertex_cone(int(vid))
+            problem = cone_problem(rays, normals)
+            if problem is not None:
+                self.vertex_problems[int(vid)] = problem
+        support = support.copy()
+        support[list(self.vertex_problems)] = 0.0
+        self.vertex_support = support
 
     def plane(self, d):
         """(S1(d), dS1/dd) for signed distances d (world units)."""

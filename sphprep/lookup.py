@@ -351,7 +351,8 @@ def vertex_rays(scene: Any) -> np.ndarray:
     edge, away from the vertex), not the edge segment's own direction: facets merged within the
     coplanar tolerance are not exactly planar, and the cone must be built from the same planes
     the plane and edge terms use, or its sectors would not be planar. Falls back to the segment
-    direction where the two planes are parallel to rounding.
+    direction where the two planes are nearly parallel (their line more than 2 degrees off the
+    edge); such a cone is then not planar and gets no residual (:func:`cone_problem`).
     """
     offsets = np.asarray(scene.vertex_offsets, dtype=np.int64)
     facets = np.asarray(scene.vertex_facets, dtype=np.int64)
@@ -375,7 +376,24 @@ def vertex_rays(scene: Any) -> np.ndarray:
     ok = norm > 1e-12
     line[ok] /= norm[ok, None]
     line[ok] *= np.sign(np.einsum("ij,ij->i", line[ok], along[ok]))[:, None]
+    # nearly parallel planes meet in an ill-conditioned line: trust it only near the edge itself
+    ok &= np.einsum("ij,ij->i", line, along) > np.cos(np.radians(2.0))
     return np.where(ok[:, None], line, along)
+
+
+def cone_problem(rays: np.ndarray, normals: np.ndarray) -> str | None:
+    """Why a vertex cone cannot be integrated exactly (its sectors are not planar or are degenerate),
+    or None. Happens where facets merged within the coplanar tolerance do not meet in a line."""
+    r = np.asarray(rays, float)
+    n = np.asarray(normals, float)
+    rn = np.roll(r, -1, axis=0)
+    off = np.maximum(np.abs(np.einsum("mk,mk->m", n, r)), np.abs(np.einsum("mk,mk->m", n, rn)))
+    if np.any(off > 1e-7):
+        return f"its facets do not meet in straight lines (|n.r| up to {off.max():.1e})"
+    alpha = np.arctan2(np.einsum("mk,mk->m", n, np.cross(r, rn)), np.einsum("mk,mk->m", r, rn)) % (2 * np.pi)
+    if np.any(alpha < 1e-7) or np.any(alpha > 2 * np.pi - 1e-7):
+        return "one of its sectors has a zero angle"
+    return None
 
 
 def vertex_cones(scene: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
