@@ -1,0 +1,614 @@
+"""The boundary methods ``sphprep bench`` compares, behind one small interface (:class:`Method`).
+
+Every method answers the same question, gamma(x) = the fluid fraction of the kernel support
+of a particle at x (DESIGN §1), for the same particles:
+
+- ``sphprep-scene`` / ``sphprep-generic``: the sphprep evaluator (Algorithm 1) over scene-baked
+  or generic tables (:class:`SphprepTables`);
+- ``alg1-exact``: the same evaluator over the exact blocks (:class:`Alg1Exact`), which separates
+  the model's own error from the tables' interpolation error;
+- ``exact-reference``: the exact per-triangle reference (:class:`ExactReference`), the truth;
+- ``planes-only``: the sum of per-plane S1 terms with no edge or vertex terms, the wall-weight
+  approach of Harada et al. 2007 (:class:`PlanesOnly`);
+- ``boundary-particles``: dummy particles on a lattice filling the solid to depth h, volume
+  spacing^3 each, gamma' = sum_b V_b W(x - x_b) (Adami et al. 2012) (:class:`BoundaryParticles`);
+- ``akinci``: one layer of surface samples with V_b = 1 / sum_k W(x_b - x_k) (Akinci et al. 2012)
+  (:class:`Akinci`);
+- ``grid-map``: gamma precomputed with the exact reference on a block-sparse grid over the
+  boundary band, trilinear or tricubic (Catmull-Rom) lookup (Koschier & Bender 2017 density maps,
+  SPlisHSPlasH volume maps) (:class:`GridMap`).
+
+Also owned here: :class:`SurfaceQuery`, the unsigned distance to the surface (within h) and the
+solid indicator (angle-weighted pseudo-normals near the surface, Baerentzen & Aanaes 2005; the
+index's flood-filled node grid far from it), used to build the particle-based peers and grids
+and by the bench to sample particles.
+
+``memory_bytes`` counts the per-object data a method precomputes and holds at run time (tables,
+grid values, boundary particles and their volumes), not the mesh or a neighbour-search index,
+which every method needs in some form.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import SphprepError
+from .index import CellGrid, triangle_distance
+from .kernels import get as get_kernel
+
+#: The method ids of the bench, in report order.
+METHOD_IDS = ("sphprep-scene", "sphprep-generic", "alg1-exact", "exact-reference", "planes-only",
+              "boundary-particles", "akinci", "grid-map")
+
+#: Query chunks are sized so that about this many (point, item) pairs are formed at once.
+PAIR_BUDGET = 2_000_000
+
+
+def _dot(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _points(points) -> np.ndarray:
+    x = np.asarray(points)
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise SphprepError(f"points must be an (N, 3) array, got shape {x.shape}")
+    x = x.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(x)):
+        raise SphprepError("points contain NaN or infinite coordinates; remove them before evaluating")
+    return x
+
+
+def _fraction_label(h: float, spacing: float) -> str:
+    ratio = h / spacing
+    return f"h/{ratio:g}" if abs(ratio - round(ratio)) < 1e-9 else f"{spacing / h:.3g}h"
+
+
+# ------------------------------------------------------------------------------------------
+# geometry: distance to the surface and the solid indicator
+# ------------------------------------------------------------------------------------------
+def closest_point_region(p, a, b, c):
+    """Closest point q on triangles (a, b, c) to points p (all (n,3)) and its feature.
+
+    Returns (q, code, k): code 0 = face interior, 1 = edge k (from corner k to corner k+1),
+    2 = corner k.  Voronoi-region test of Ericson, Real-Time Collision Detection §5.1.5.
+    """
+    ab, ac = b - a, c - a
+    ap, bp, cp = p - a, p - b, p - c
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = np.where(denom != 0, vb / denom, 0.0)
+        w = np.where(denom != 0, vc / denom, 0.0)
+        t_ab = np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0)
+        t_ca = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
+        e = (d4 - d3) + (d5 - d6)
+        t_bc = np.where(e != 0, (d4 - d3) / e, 0.0)
+    q = a + ab * v[:, None] + ac * w[:, None]
+    code = np.zeros(len(p), np.int8)
+    k = np.zeros(len(p), np.int8)
+    # innermost regions first, so that the vertex regions (checked last) win ties
+    for mask, point, cc, kk in (
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), lambda: b + (c - b) * t_bc[:, None], 1, 1),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), lambda: a + ac * t_ca[:, None], 1, 2),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), lambda: a + ab * t_ab[:, None], 1, 0),
+        ((d6 >= 0) & (d5 <= d6), lambda: c, 2, 2),
+        ((d3 >= 0) & (d4 <= d3), lambda: b, 2, 1),
+        ((d1 <= 0) & (d2 <= 0), lambda: a, 2, 0),
+    ):
+        if mask.any():
+            q = np.where(mask[:, None], point(), q)
+            code[mask] = cc
+            k[mask] = kk
+    return q, code, k
+
+
+class SurfaceQuery:
+    """Distance to a closed oriented mesh (within ``h``) and its solid indicator, for many points.
+
+    ``vertices``/``faces``: normals into the fluid (out of the solid); ``outside_solid``: True for
+    a container (the unbounded region is solid).  Points within h of the surface get their side
+    from the angle-weighted pseudo-normal at their nearest point; the others from the index's
+    flood-filled node labels (exact for a ball that touches no surface).
+    """
+
+    def __init__(self, vertices, faces, h: float, outside_solid: bool = False):
+        V = np.asarray(vertices, float)
+        F = np.asarray(faces, np.int64)
+        self.h = float(h)
+        self.tri = tri = V[F]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self.face_normal = n / np.linalg.norm(n, axis=1, keepdims=True)
+        # edge pseudo-normals: this face's normal plus the normal of the face across each edge
+        nV = len(V)
+        src, dst = F.reshape(-1), np.roll(F, -1, axis=1).reshape(-1)
+        key = src * nV + dst
+        order = np.argsort(key)
+        pos = np.minimum(np.searchsorted(key[order], dst * nV + src), len(key) - 1)
+        found = key[order][pos] == dst * nV + src
+        across = np.where(found, order[pos] // 3, np.repeat(np.arange(len(F)), 3))
+        self.edge_pn = (np.repeat(self.face_normal, 3, axis=0) + self.face_normal[across]).reshape(-1, 3, 3)
+        # vertex pseudo-normals: incident face normals weighted by the corner angle
+        e_out = np.roll(tri, -1, axis=1) - tri
+        e_in = np.roll(tri, 1, axis=1) - tri
+        ang = np.arctan2(np.linalg.norm(np.cross(e_out, e_in), axis=2), np.einsum("fik,fik->fi", e_out, e_in))
+        contrib = (ang[:, :, None] * self.face_normal[:, None, :]).reshape(-1, 3)
+        self.vertex_pn = np.stack([np.bincount(F.reshape(-1), contrib[:, j], minlength=nV) for j in range(3)], axis=1)
+        self.faces = F
+        grid = CellGrid(V.min(axis=0), V.max(axis=0), 0.5 * self.h, pad=2.0 * self.h)
+        grid.register("triangles", tri.min(axis=1), tri.max(axis=1),
+                      lambda p, i: triangle_distance(p, tri[i, 0], tri[i, 1], tri[i, 2]), self.h)
+        grid.build_far_indicator(tri, self.h, 1 if outside_solid else 0)
+        self.grid = grid
+        counts = np.diff(grid.lists["triangles"][0])
+        self._pairs_per_point = max(1.0, float(counts[counts > 0].mean()) if np.any(counts > 0) else 1.0)
+
+    def _chunks(self, n):
+        step = int(max(1024, PAIR_BUDGET // self._pairs_per_point))
+        return [slice(s, min(s + step, n)) for s in range(0, n, step)]
+
+    def near_pairs(self, points):
+        """(row, triangle, distance) for every point-triangle pair closer than h."""
+        x = _points(points)
+        rows, tris, dists = [], [], []
+        for sl in self._chunks(len(x)):
+            row, t = self.grid.candidates("triangles", self.grid.cell_of(x[sl]))
+            if len(row) == 0:
+                continue
+            tri = self.tri[t]
+            dist = triangle_distance(x[sl][row], tri[:, 0], tri[:, 1], tri[:, 2])
+            keep = dist < self.h
+            rows.append(row[keep] + sl.start)
+            tris.append(t[keep])
+            dists.append(dist[keep])
+        if not rows:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        return np.concatenate(rows), np.concatenate(tris), np.concatenate(dists)
+
+    def query(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """(distance, solid): distance to the surface (inf where it is h or more) and the solid
+        indicator (bool; points exactly on the surface count as fluid)."""
+        x = _points(points)
+        n = len(x)
+        dist = np.full(n, np.inf)
+        solid = np.zeros(n, bool)
+        for sl in self._chunks(n):
+            xs = x[sl]
+            row, t = self.grid.candidates("triangles", self.grid.cell_of(xs))
+            if len(row):
+                tri = self.tri[t]
+                q, code, k = closest_point_region(xs[row], tri[:, 0], tri[:, 1], tri[:, 2])
+                d = np.linalg.norm(xs[row] - q, axis=1)
+                order = np.lexsort((d, row))
+                first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
+                r, tf, cf, kf, df = row[first], t[first], code[first], k[first].astype(np.int64), d[first]
+                near = df < self.h
+                r, tf, cf, kf, df = r[near], tf[near], cf[near], kf[near], df[near]
+                pn = np.where((cf == 0)[:, None], self.face_normal[tf],
+                              np.where((cf == 1)[:, None], self.edge_pn[tf, kf], self.vertex_pn[self.faces[tf, kf]]))
+                side = _dot(xs[r] - q[first][near], pn)
+                dist[sl.start + r] = df
+                solid[sl.start + r] = side < 0
+        far = ~np.isfinite(dist)
+        if far.any():
+            solid[far] = self.grid.far_indicator(x[far]).astype(bool)
+        return dist, solid
+
+
+def surface_query(scene, h: float) -> SurfaceQuery:
+    """A :class:`SurfaceQuery` for a prepared Scene (container when its signed volume is negative)."""
+    return SurfaceQuery(scene.vertices, scene.faces, h, outside_solid=float(getattr(scene, "signed_volume", 1.0)) < 0)
+
+
+# ------------------------------------------------------------------------------------------
+# the interface
+# ------------------------------------------------------------------------------------------
+class Method:
+    """One boundary method at one setting.
+
+    ``method``: the bench id (one of ``METHOD_IDS``); ``setting``: a short label of its parameters.
+    ``setup(scene, h, kernel)`` does every one-off step (timed separately by the bench);
+    ``gamma(points)`` returns the fluid fraction (N,) float64; ``memory_bytes()`` the bytes of the
+    per-object arrays it holds; ``info`` a dict of extra facts (particle counts, table sizes).
+    ``setup_seconds``, when a method sets it, is the set-up time to report (a build shared between
+    settings counts for each of them); otherwise the bench times ``setup`` itself.
+    """
+
+    method = ""
+    setup_seconds: float | None = None
+
+    def __init__(self, setting: str = ""):
+        self.setting = setting
+        self.info: dict = {}
+
+    def setup(self, scene, h: float, kernel: str) -> None:
+        raise NotImplementedError
+
+    def gamma(self, points) -> np.ndarray:
+        raise NotImplementedError
+
+    def memory_bytes(self) -> int:
+        return 0
+
+    @property
+    def label(self) -> str:
+        return f"{self.method} {self.setting}".strip()
+
+
+class ExactReference(Method):
+    """The exact per-triangle reference (``sphprep.reference.Reference``): the semi-analytic peer."""
+
+    method = "exact-reference"
+
+    def setup(self, scene, h, kernel):
+        from .reference import Reference
+
+        self.ref = Reference(scene.vertices, scene.faces, h, kernel)
+
+    def gamma(self, points):
+        return self.ref.gamma(_points(points))
+
+
+class SphprepTables(Method):
+    """The sphprep evaluator (``Boundary``) over scene-baked (``scope="scene"``) or generic tables.
+
+    Generic tables with neither ``tol`` nor ``resolution`` are the shipped ones
+    (``default_tables``); otherwise they are baked with ``bake_tables(h, kernel, scene=...,
+    tol=tol, resolution=resolution)``.  ``interpolation``: "linear" or "cubic".  ``shared``: a dict
+    through which settings that differ only in interpolation reuse one bake (each reports its
+    time in ``setup_seconds``).
+    """
+
+    def __init__(self, scope: str = "scene", interpolation: str = "cubic", tol: float | None = None,
+                 resolution=None, setting: str | None = None, shared: dict | None = None):
+        if scope not in ("scene", "generic"):
+            raise SphprepError(f"table scope must be 'scene' or 'generic', not {scope!r}")
+        self.method = f"sphprep-{scope}"
+        self.scope, self.interpolation, self.tol, self.resolution = scope, interpolation, tol, resolution
+        self.shared = {} if shared is None else shared
+        if setting is None:
+            shipped = scope == "generic" and tol is None and resolution is None
+            setting = "shipped" if shipped else " ".join(
+                x for x in (f"tol={tol:g}" if tol else "", f"res={resolution}" if resolution else "") if x) or "default"
+            setting += f" {interpolation}"
+        super().__init__(setting)
+
+    def setup(self, scene, h, kernel):
+        from .evaluator import Boundary
+        from .tables import bake_tables, default_tables
+
+        key = ("tables", self.scope, id(scene), float(h), kernel, self.tol, str(self.resolution))
+        t0 = time.perf_counter()
+        if key not in self.shared:
+            if self.scope == "generic" and self.tol is None and self.resolution is None:
+                tables = default_tables(kernel, h=h)
+            else:
+                tables = bake_tables(h, kernel=kernel, scene=scene if self.scope == "scene" else None,
+                                     tol=self.tol, resolution=self.resolution)
+            self.shared[key] = (tables, time.perf_counter() - t0)
+        tables, build_seconds = self.shared[key]
+        t1 = time.perf_counter()
+        self.tables = tables.with_interpolation(self.interpolation)
+        self.boundary = Boundary(scene, self.tables)
+        self.setup_seconds = build_seconds + (time.perf_counter() - t1)
+        self.info = {"tables": len(self.tables.entries), "left_out": len(getattr(self.tables, "left_out", []) or [])}
+
+    def gamma(self, points):
+        return self.boundary.gamma(_points(points))
+
+    def memory_bytes(self):
+        return int(self.tables.total_bytes)
+
+
+class Alg1Exact(Method):
+    """Algorithm 1 over the exact blocks (``integrals.ExactBlocks``): the model without table error."""
+
+    method = "alg1-exact"
+
+    def setup(self, scene, h, kernel):
+        from .evaluator import Boundary
+        from .integrals import ExactBlocks
+
+        self.boundary = Boundary(scene, blocks=ExactBlocks(scene, kernel, h))
+
+    def gamma(self, points):
+        return self.boundary.gamma(_points(points))
+
+
+class PlanesOnly(Method):
+    """gamma' = sum of S1(d_p) over the active facets (facet polygon closer than h), clipped to [0, 1];
+    no edge or vertex terms (Harada et al. 2007 wall weights, plane lookup tables)."""
+
+    method = "planes-only"
+
+    def setup(self, scene, h, kernel):
+        from .integrals import S1
+
+        self._S1 = S1
+        self.h, self.kernel = float(h), kernel
+        self.query = surface_query(scene, h)
+        self.face_facet = np.asarray(scene.face_facet, np.int64)
+        self.facet_normal = np.asarray(scene.facet_normal, float)
+        self.facet_offset = np.asarray(scene.facet_offset, float)
+
+    def gamma(self, points):
+        x = _points(points)
+        n, P = len(x), len(self.facet_normal)
+        row, tri, _ = self.query.near_pairs(x)
+        pair = np.unique(row * P + self.face_facet[tri])  # one term per (particle, active facet)
+        r, f = pair // P, pair % P
+        d = _dot(x[r], self.facet_normal[f]) - self.facet_offset[f]
+        solid = np.bincount(r, self._S1(d, self.kernel, self.h), minlength=n)
+        none = np.bincount(r, minlength=n) == 0
+        if none.any():  # no active facet: the ball touches no surface
+            solid[none] = self.query.grid.far_indicator(x[none])
+        return 1.0 - np.clip(solid, 0.0, 1.0)
+
+
+def _kernel_sum(queries, sources, weights, kernel, h):
+    """sum_b weights_b W(|q - x_b|) for every query point q, over cKDTree pairs within h (chunked).
+
+    Zero distances are included (scipy's ndarray output keeps them), so a source at q counts W(0)."""
+    kern = get_kernel(kernel)
+    tree = cKDTree(sources)
+    out = np.zeros(len(queries))
+    step = int(max(256, PAIR_BUDGET // _expected_neighbours(tree, h)))
+    for s in range(0, len(queries), step):
+        q = queries[s:s + step]
+        pairs = cKDTree(q).sparse_distance_matrix(tree, h, output_type="ndarray")
+        out[s:s + len(q)] = np.bincount(pairs["i"], kern.W(pairs["v"], h) * weights[pairs["j"]], minlength=len(q))
+    return out
+
+
+def _expected_neighbours(tree, h):
+    """Mean number of sources within h of a source (from up to 200 of them): sizes the query chunks."""
+    sample = tree.data[:: max(1, tree.n // 200)]
+    return max(1.0, float(np.mean(tree.query_ball_point(sample, h, return_length=True))))
+
+
+class BoundaryParticles(Method):
+    """Dummy particles on a lattice at ``spacing`` filling the solid to depth h, V_b = spacing^3,
+    gamma' = sum_b V_b W(x - x_b) (Adami et al. 2012; DualSPHysics boundary layers).
+
+    The lattice is aligned with the mesh's bounding box (nodes at spacing/2 inside its faces),
+    the usual placement for walls aligned with the axes.  ``spacing_h``: spacing in units of h.
+    """
+
+    method = "boundary-particles"
+
+    def __init__(self, spacing_h: float):
+        self.spacing_h = float(spacing_h)
+        super().__init__(_fraction_label(1.0, self.spacing_h))
+
+    def setup(self, scene, h, kernel):
+        self.h, self.kernel = float(h), kernel
+        s = self.spacing_h * self.h
+        V = np.asarray(scene.vertices, float)
+        origin = V.min(axis=0) + 0.5 * s
+        kmin = np.floor((V.min(axis=0) - self.h - origin) / s).astype(np.int64)
+        kmax = np.ceil((V.max(axis=0) + self.h - origin) / s).astype(np.int64)
+        query = surface_query(scene, h)
+        axes = [origin[a] + s * np.arange(kmin[a], kmax[a] + 1) for a in range(3)]
+        kept = []
+        # slab by slab in z, so the candidate lattice never has to exist all at once
+        gx, gy = np.meshgrid(axes[0], axes[1], indexing="ij")
+        gx, gy = gx.ravel(), gy.ravel()
+        for z0 in range(0, len(axes[2]), 8):
+            zs = axes[2][z0:z0 + 8]
+            pts = np.column_stack([np.tile(gx, len(zs)), np.tile(gy, len(zs)), np.repeat(zs, len(gx))])
+            dist, solid = query.query(pts)
+            kept.append(pts[solid & (dist < self.h)])
+        self.particles = np.concatenate(kept)
+        self.volumes = np.full(len(self.particles), s**3)
+        if len(self.particles) == 0:
+            raise SphprepError(f"no lattice point at spacing {s:g} lies in the solid within h; use a finer spacing")
+        self.info = {"particles": int(len(self.particles))}
+
+    def gamma(self, points):
+        x = _points(points)
+        return 1.0 - _kernel_sum(x, self.particles, self.volumes, self.kernel, self.h)
+
+    def memory_bytes(self):
+        return int(self.particles.nbytes + self.volumes.nbytes)
+
+
+class Akinci(Method):
+    """One layer of surface samples at about ``spacing``, V_b = 1 / sum_k W(x_b - x_k) over the
+    boundary samples, gamma' = sum_b V_b W(x - x_b) (Akinci et al. 2012).
+
+    Sampling: sharp shared edges (fluid angle more than 30 degrees from flat) and their end
+    vertices get samples at spacing <= ``spacing``; the faces get dense random area-weighted
+    samples, thinned to the one nearest each cell centre of a grid of cell ``spacing`` and kept
+    ``spacing/2`` away from the edge samples.  The volumes calibrate the layer to give a full
+    kernel sum one spacing from a flat wall, not the kernel integral itself: its gamma error is
+    the error of that calibration, reported as it is.
+    """
+
+    method = "akinci"
+    SHARP_DEG = 30.0
+    FACE_DENSITY = 12.0  # random face samples per spacing^2 before thinning
+
+    def __init__(self, spacing_h: float, seed: int = 0):
+        self.spacing_h = float(spacing_h)
+        self.seed = seed
+        super().__init__(_fraction_label(1.0, self.spacing_h))
+
+    def setup(self, scene, h, kernel):
+        self.h, self.kernel = float(h), kernel
+        s = self.spacing_h * self.h
+        rng = np.random.default_rng(self.seed)
+        V = np.asarray(scene.vertices, float)
+        F = np.asarray(scene.faces, np.int64)
+        # feature samples: sharp shared edges, both end points included
+        sharp = np.abs(np.asarray(scene.edge_theta_deg, float) - 180.0) > self.SHARP_DEG
+        seg = np.asarray(scene.edge_points, float).reshape(-1, 2, 3)[sharp]
+        feat = []
+        if len(seg):
+            length = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+            nseg = np.maximum(np.ceil(length / s).astype(np.int64), 1)
+            owner = np.repeat(np.arange(len(seg)), nseg + 1)
+            first = np.cumsum(nseg + 1) - (nseg + 1)
+            t = (np.arange(int((nseg + 1).sum())) - first[owner]) / nseg[owner]
+            feat = seg[owner, 0] + t[:, None] * (seg[owner, 1] - seg[owner, 0])
+            # end points shared by several edges: keep one
+            feat = np.unique(np.round(feat / (1e-9 * s)) * (1e-9 * s), axis=0)
+        feat = np.asarray(feat, float).reshape(-1, 3)
+        # face samples: dense, area-weighted, then thinned to one per grid cell
+        tri = V[F]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        m = int(np.ceil(self.FACE_DENSITY * area.sum() / s**2))
+        face = rng.choice(len(F), size=m, p=area / area.sum())
+        u, v = rng.random(m), rng.random(m)
+        flip = u + v > 1
+        u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+        pts = tri[face, 0] + u[:, None] * (tri[face, 1] - tri[face, 0]) + v[:, None] * (tri[face, 2] - tri[face, 0])
+        if len(feat):
+            dnear, _ = cKDTree(feat).query(pts, k=1, distance_upper_bound=0.5 * s)
+            pts = pts[~np.isfinite(dnear)]
+        origin = V.min(axis=0)
+        cell = np.floor((pts - origin) / s).astype(np.int64)
+        centre_dist = np.linalg.norm(pts - (origin + (cell + 0.5) * s), axis=1)
+        key = np.ravel_multi_index(tuple((cell - cell.min(axis=0)).T), tuple(cell.max(axis=0) - cell.min(axis=0) + 1))
+        order = np.lexsort((centre_dist, key))
+        first = order[np.r_[True, key[order][1:] != key[order][:-1]]]
+        self.particles = np.vstack([feat, pts[first]])
+        # sum_k W(x_b - x_k) over all boundary samples, k = b (W(0)) included
+        own = _kernel_sum(self.particles, self.particles, np.ones(len(self.particles)), kernel, self.h)
+        self.volumes = 1.0 / own
+        self.info = {"particles": int(len(self.particles)), "edge_samples": int(len(feat))}
+
+    def gamma(self, points):
+        x = _points(points)
+        return 1.0 - _kernel_sum(x, self.particles, self.volumes, self.kernel, self.h)
+
+    def memory_bytes(self):
+        return int(self.particles.nbytes + self.volumes.nbytes)
+
+
+# ---- grid map ----------------------------------------------------------------------------
+def _catmull_rom(t):
+    """Catmull-Rom weights (n,4) for nodes -1, 0, 1, 2 at fractional position t in [0, 1)."""
+    t2, t3 = t * t, t * t * t
+    return 0.5 * np.stack([-t3 + 2 * t2 - t, 3 * t3 - 5 * t2 + 2, -3 * t3 + 4 * t2 + t, t3 - t2], axis=1)
+
+
+class GridMap(Method):
+    """gamma precomputed with the exact reference on a grid of ``spacing`` over the boundary band,
+    read by trilinear (``order=1``) or tricubic Catmull-Rom (``order=3``) interpolation.
+
+    Storage is block-sparse: the grid is split into blocks of ``BLOCK``^3 nodes; a block whose
+    nodes are all h or more from the surface on one side holds no values (gamma there is exactly
+    1 in the fluid and 0 in the solid); the others store every node.  Nodes h or more from the
+    surface take that exact value; the rest come from the reference.  Memory = stored values +
+    the block table.
+    """
+
+    method = "grid-map"
+    BLOCK = 8
+
+    def __init__(self, spacing_h: float, order: int = 1, shared: dict | None = None):
+        self.shared = {} if shared is None else shared
+        if order not in (1, 3):
+            raise SphprepError(f"grid-map interpolation order must be 1 (trilinear) or 3 (tricubic), not {order}")
+        self.spacing_h, self.order = float(spacing_h), int(order)
+        super().__init__(f"{_fraction_label(1.0, self.spacing_h)} {'trilinear' if order == 1 else 'tricubic'}")
+
+    def setup(self, scene, h, kernel):
+        key = ("grid", id(scene), float(h), kernel, self.spacing_h)
+        t0 = time.perf_counter()
+        if key not in self.shared:
+            self._build(scene, h, kernel)
+            self.shared[key] = ({k: getattr(self, k) for k in self._STATE}, time.perf_counter() - t0)
+        state, self.setup_seconds = self.shared[key]
+        for k, v in state.items():
+            setattr(self, k, v)
+
+    _STATE = ("h", "s", "lo", "shape", "nb", "table", "values", "outside", "info")
+
+    def _build(self, scene, h, kernel):
+        from .reference import Reference
+
+        self.h = float(h)
+        s = self.spacing_h * self.h
+        B = self.BLOCK
+        V = np.asarray(scene.vertices, float)
+        margin = self.h + 2.0 * s  # the cubic stencil reaches two nodes beyond the band
+        self.lo = V.min(axis=0) - margin
+        n_nodes = np.ceil((V.max(axis=0) + margin - self.lo) / s).astype(np.int64) + 1
+        nb = -(-n_nodes // B)
+        self.shape = nb * B
+        self.s = s
+        query = surface_query(scene, h)
+        self.outside = 0.0 if float(getattr(scene, "signed_volume", 1.0)) < 0 else 1.0  # gamma beyond the grid
+        ref = Reference(scene.vertices, scene.faces, h, kernel)
+        # classify every node block by block (blocks in x-major order of the block table)
+        table = np.empty(int(np.prod(nb)), np.int32)
+        local = np.stack(np.meshgrid(np.arange(B), np.arange(B), np.arange(B), indexing="ij"), axis=-1).reshape(-1, 3)
+        blocks_ijk = np.stack(np.unravel_index(np.arange(len(table)), tuple(nb)), axis=1)
+        stored, values = [], []
+        step = max(1, 200_000 // B**3)
+        for start in range(0, len(table), step):
+            ids = np.arange(start, min(start + step, len(table)))
+            nodes = (blocks_ijk[ids][:, None, :] * B + local[None]).reshape(-1, 3)
+            pts = self.lo + nodes * s
+            dist, solid = query.query(pts)
+            dist, solid = dist.reshape(len(ids), -1), solid.reshape(len(ids), -1)
+            near = np.isfinite(dist)
+            constant = ~near.any(axis=1) & (solid.all(axis=1) | ~solid.any(axis=1))
+            table[ids[constant]] = np.where(solid[constant, 0], -2, -1)  # -1: all fluid, -2: all solid
+            keep = ids[~constant]
+            if len(keep):
+                val = np.where(solid[~constant], 0.0, 1.0)
+                nm = near[~constant]
+                if nm.any():
+                    val[nm] = ref.gamma(pts.reshape(len(ids), -1, 3)[~constant][nm])
+                table[keep] = len(stored) + np.arange(len(keep))
+                stored.extend(keep.tolist())
+                values.append(val)
+        self.nb = nb
+        self.table = table
+        self.values = (np.concatenate(values) if values else np.zeros((0, B**3))).reshape(-1)
+        self.info = {"stored_blocks": int(len(stored)), "blocks": int(len(table)),
+                     "reference_nodes": int(np.count_nonzero((self.values > 0) & (self.values < 1)))}
+
+    def _node_values(self, ijk):
+        B = self.BLOCK
+        blk = np.ravel_multi_index(tuple((ijk // B).T), tuple(self.nb))
+        code = self.table[blk]
+        loc = ijk % B
+        flat = np.maximum(code, 0).astype(np.int64) * B**3 + (loc[:, 0] * B + loc[:, 1]) * B + loc[:, 2]
+        return np.where(code >= 0, self.values[np.minimum(flat, max(len(self.values) - 1, 0))] if len(self.values) else 0.0,
+                        np.where(code == -1, 1.0, 0.0))
+
+    def gamma(self, points):
+        x = _points(points)
+        u = (x - self.lo) / self.s
+        base = np.floor(u).astype(np.int64)
+        t = u - base
+        lo_i, hi_i = (1, 2) if self.order == 3 else (0, 1)
+        inside = np.all((base - lo_i >= 0) & (base + hi_i <= self.shape - 1), axis=1)
+        out = np.full(len(x), self.outside)
+        if not inside.any():
+            return out
+        b, tt = base[inside], t[inside]
+        if self.order == 1:
+            offs = (0, 1)
+            w = [np.stack([1 - tt[:, a], tt[:, a]], axis=1) for a in range(3)]
+        else:
+            offs = (-1, 0, 1, 2)
+            w = [_catmull_rom(tt[:, a]) for a in range(3)]
+        acc = np.zeros(len(b))
+        for i, oi in enumerate(offs):
+            for j, oj in enumerate(offs):
+                wij = w[0][:, i] * w[1][:, j]
+                for k, ok in enumerate(offs):
+                    acc += wij * w[2][:, k] * self._node_values(b + np.array([oi, oj, ok]))
+        out[inside] = acc
+        return out
+
+    def memory_bytes(self):
+        return int(self.values.nbytes + self.table.nbytes)
