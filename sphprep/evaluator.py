@@ -126,7 +126,11 @@ def _sides(n, n_facets, fp, ep):
     inside[fp["point"][single]] = fp["d"][single] < 0
     n_sheets = np.minimum(nf, 1)
     s_other = np.zeros(n)
-    multi = nf >= 2
+    # a point in front of every active facet is on the fluid side of every sheet (s = 0 for all),
+    # so only points with two or more facets, one of them seen from behind, need the analysis
+    behind = np.zeros(n, bool)
+    behind[fp["point"][fp["d"] < 0]] = True
+    multi = (nf >= 2) & behind
     if multi.any():
         ins, k, so = _sheets(n, n_facets, fp, ep, multi)
         inside[multi] = ins[multi]
@@ -218,13 +222,15 @@ def _sheets(n, n_facets, fp, ep, points_mask):
 
 
 def _unique_pairs(point, feature, dist, n_features):
-    """Keep one (point, feature) pair per key, the one with the smallest distance; sorted by key."""
+    """One (point, feature) pair per key, sorted by key: (indices of a representative pair,
+    the smallest distance of each key)."""
     key = point * n_features + feature
-    order = np.lexsort((dist, key))
+    order = np.argsort(key, kind="stable")
     key = key[order]
-    first = np.r_[True, key[1:] != key[:-1]] if len(key) else np.zeros(0, bool)
-    sel = order[first]
-    return sel
+    if len(key) == 0:
+        return order, dist[order]
+    first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    return order[first], np.minimum.reduceat(dist[order], first)
 
 
 def _empty_pairs():
@@ -363,6 +369,8 @@ class Boundary:
         V = np.asarray(sc.vertices, float)
         Fc = np.asarray(sc.faces, np.int64)
         self._tri = V[Fc]  # (F,3,3)
+        n_t = np.cross(self._tri[:, 1] - self._tri[:, 0], self._tri[:, 2] - self._tri[:, 0])
+        self._face_normal = n_t / np.maximum(np.linalg.norm(n_t, axis=1, keepdims=True), 1e-300)
         self._face_facet = np.asarray(sc.face_facet, np.int64)
         self._fn = np.asarray(sc.facet_normal, float)
         self._foff = np.asarray(sc.facet_offset, float)
@@ -566,13 +574,17 @@ class Boundary:
 
         # active facets: through their triangles
         row, tri = grid.candidates("triangles", cells)
+        # cheap rejection first: a triangle whose plane is h away cannot be active
+        fn_t = self._face_normal[tri]
+        near = np.abs(_dot(x[row] - self._tri[tri, 0], fn_t)) < h
+        row, tri = row[near], tri[near]
         T = self._tri
         dist = triangle_distance(x[row], T[tri, 0], T[tri, 1], T[tri, 2]) if len(row) else np.zeros(0)
         keep = dist < h
         row, tri, dist = row[keep], tri[keep], dist[keep]
         fac = self._face_facet[tri]
-        sel = _unique_pairs(row, fac, dist, self.n_facets)
-        fpoint, ffacet, fdist = row[sel], fac[sel], dist[sel]
+        sel, fdist = _unique_pairs(row, fac, dist, self.n_facets)
+        fpoint, ffacet = row[sel], fac[sel]
         fnorm = self._fn[ffacet]
         fd = _dot(x[fpoint], fnorm) - self._foff[ffacet]
         fp = {"point": fpoint, "facet": ffacet, "d": fd, "normal": fnorm, "dist": fdist}
