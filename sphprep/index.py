@@ -26,45 +26,48 @@ def _dot(a, b):
     return np.einsum("ij,ij->i", a, b)
 
 
-def triangle_distance(p, a, b, c):
-    """Euclidean distance from points p to triangles (a, b, c); all arrays (n, 3)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = _dot(ab, ap)
-    d2 = _dot(ac, ap)
-    bp = p - b
-    d3 = _dot(ab, bp)
-    d4 = _dot(ac, bp)
-    cp = p - c
-    d5 = _dot(ab, cp)
-    d6 = _dot(ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
+def closest_point_region(p, a, b, c):
+    """Closest point q on triangles (a, b, c) to points p (all (n,3)) and its feature.
+
+    Returns (q, code, k): code 0 = face interior, 1 = edge k (from corner k to corner k+1),
+    2 = corner k.  Voronoi-region test of Ericson, Real-Time Collision Detection §5.1.5.
+    """
+    ab, ac = b - a, c - a
+    ap, bp, cp = p - a, p - b, p - c
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
     with np.errstate(divide="ignore", invalid="ignore"):
         denom = va + vb + vc
-        v_in = np.where(denom != 0, vb / denom, 0.0)
-        w_in = np.where(denom != 0, vc / denom, 0.0)
+        v = np.where(denom != 0, vb / denom, 0.0)
+        w = np.where(denom != 0, vc / denom, 0.0)
         t_ab = np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0)
-        t_ac = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
+        t_ca = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
         e = (d4 - d3) + (d5 - d6)
         t_bc = np.where(e != 0, (d4 - d3) / e, 0.0)
-    # Closest point by Voronoi region of the triangle (Ericson, Real-Time Collision Detection §5.1.5),
-    # selected from the innermost region outwards so that the last assignment wins.
-    q = a + ab * v_in[:, None] + ac * w_in[:, None]
-    m = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
-    q = np.where(m[:, None], b + (c - b) * t_bc[:, None], q)
-    m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    q = np.where(m[:, None], a + ac * t_ac[:, None], q)
-    m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    q = np.where(m[:, None], a + ab * t_ab[:, None], q)
-    m = (d6 >= 0) & (d5 <= d6)
-    q = np.where(m[:, None], c, q)
-    m = (d3 >= 0) & (d4 <= d3)
-    q = np.where(m[:, None], b, q)
-    m = (d1 <= 0) & (d2 <= 0)
-    q = np.where(m[:, None], a, q)
+    q = a + ab * v[:, None] + ac * w[:, None]
+    code = np.zeros(len(p), np.int8)
+    k = np.zeros(len(p), np.int8)
+    # innermost regions first, so that the vertex regions (checked last) win ties
+    for mask, point, cc, kk in (
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), lambda: b + (c - b) * t_bc[:, None], 1, 1),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), lambda: a + ac * t_ca[:, None], 1, 2),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), lambda: a + ab * t_ab[:, None], 1, 0),
+        ((d6 >= 0) & (d5 <= d6), lambda: c, 2, 2),
+        ((d3 >= 0) & (d4 <= d3), lambda: b, 2, 1),
+        ((d1 <= 0) & (d2 <= 0), lambda: a, 2, 0),
+    ):
+        if mask.any():
+            q = np.where(mask[:, None], point(), q)
+            code[mask] = cc
+            k[mask] = kk
+    return q, code, k
+
+
+def triangle_distance(p, a, b, c):
+    """Euclidean distance from points p to triangles (a, b, c); all arrays (n, 3)."""
+    q, _, _ = closest_point_region(p, a, b, c)
     return np.linalg.norm(p - q, axis=1)
 
 
