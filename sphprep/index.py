@@ -77,8 +77,11 @@ def segment_distance(p, a, b):
     L2 = _dot(ab, ab)
     with np.errstate(divide="ignore", invalid="ignore"):
         t = np.where(L2 > 0, _dot(p - a, ab) / L2, 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    return np.linalg.norm(p - a - ab * t[:, None], axis=1)
+    # beyond an end the distance is computed to the end point itself, exactly as the vertex
+    # cone's ray_distance does, so that a particle at distance h from a vertex sees the edge
+    # active (or not) in both the scene sum and the vertex residual
+    q = np.where((t <= 0)[:, None], a, np.where((t >= 1)[:, None], b, a + ab * t[:, None]))
+    return np.linalg.norm(p - q, axis=1)
 
 
 def ray_distance(p, a, u):
