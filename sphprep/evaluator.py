@@ -341,6 +341,12 @@ class Boundary:
                 if hh is None:
                     raise SphprepError("no support radius: give h= (or prepare the scene with --h)")
                 tables = default_tables(kernel or "poly6", h=hh)
+            if kernel is not None and str(kernel).lower() != tables.kernel:
+                raise SphprepError(f"the tables were baked for the {tables.kernel} kernel, not {kernel}; "
+                                   f"bake tables for {kernel} (sphprep tables --kernel {kernel})")
+            if h is not None and not np.isclose(float(h), float(tables.h), rtol=1e-9):
+                raise SphprepError(f"the tables are set for h = {tables.h:g}, not h = {h:g}; use tables for "
+                                   f"the same h (tables.with_h or default_tables(kernel, h={h:g}))")
             check_compatible(scene, tables)
             blocks = TableBlocks(scene, tables)
             uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))

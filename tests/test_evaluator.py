@@ -271,3 +271,12 @@ def test_generic_tables_warn_about_vertices_they_cannot_correct():
     with pytest.warns(UserWarning, match="5 of 5 shared vertices"):
         b = Boundary(scene_of(meshgen.pyramid(), "outside", h=H))
     assert b.uncovered_vertices == 5
+
+
+def test_kernel_mismatch_between_request_and_tables_is_refused():
+    from sphprep import default_tables
+
+    sc = scene_of(meshgen.box(), "inside", h=H)
+    with pytest.raises(SphprepError, match="cubic"):
+        Boundary(sc, default_tables("poly6", h=H), kernel="cubic")
+    assert Boundary(sc, default_tables("cubic", h=H), kernel="cubic").kernel == "cubic"
