@@ -92,7 +92,10 @@ def accuracy(n_points: int) -> list[dict]:
             tables = bake_tables(h, scene=scene, progress=None)
             bake_s = time.perf_counter() - t0
             err_scene = np.abs(Boundary(scene, tables).gamma(pts) - exact)
-            err_gen = np.abs(Boundary(scene, h=h).gamma(pts) - exact)
+            t0 = time.perf_counter()
+            err_gen_exact = np.abs(Boundary(scene, h=h).gamma(pts) - exact)  # default: exact cones
+            gen_exact_s = time.perf_counter() - t0
+            err_gen = np.abs(Boundary(scene, h=h, exact_cones=False).gamma(pts) - exact)
             # generic tables carry residuals for orthogonal vertices only
             ortho = orthogonal_vertex_mask(scene)
             other = scene.vertex_position[~ortho]
@@ -103,7 +106,9 @@ def accuracy(n_points: int) -> list[dict]:
                    "generic_max": float(err_gen.max()),
                    "generic_max_far": float(err_gen[far].max()) if far.any() else None,
                    "generic_max_near": float(err_gen[~far].max()) if (~far).any() else None,
-                   "box_like": name in BOX_LIKE}
+                   "box_like": name in BOX_LIKE,
+                   "generic_exact_cones_max": float(err_gen_exact.max()),
+                   "generic_exact_cones_seconds": gen_exact_s}
             rows.append(row)
             print(json.dumps(row), flush=True)
     return rows

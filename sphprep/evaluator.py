@@ -323,12 +323,15 @@ class Boundary:
     """Gamma (fluid fraction of the kernel support) for particles near a prepared scene.
 
     ``Boundary(scene, tables=None)``: with no tables the shipped generic tables for the kernel
-    and h are used. ``blocks=`` may give any Blocks provider instead (e.g.
-    ``integrals.ExactBlocks`` for Algorithm 1 with exact integrals).
+    and h are used. Generic tables carry vertex residuals only for orthogonal corners and
+    saddles; for the scene's other vertices the cone is integrated exactly at run time
+    (``exact_cones=True``, the default: exact and continuous, slower within 2h of them) or left
+    out (``exact_cones=False``: up to ~0.5 off near them, with a warning). ``blocks=`` may give
+    any Blocks provider instead (e.g. ``integrals.ExactBlocks`` for exact blocks throughout).
     """
 
     def __init__(self, scene, tables=None, *, h: float | None = None, kernel: str | None = None,
-                 blocks=None, threads: int | None = None):
+                 blocks=None, threads: int | None = None, exact_cones: bool = True):
         import os
 
         self.threads = int(threads) if threads else min(os.cpu_count() or 1, 4)
@@ -350,14 +353,25 @@ class Boundary:
             check_compatible(scene, tables)
             blocks = TableBlocks(scene, tables)
             uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
+            self.exact_cone_vertices = 0
+            if tables.scope == "generic" and uncovered and exact_cones:
+                # generic tables know only orthogonal corners: the other vertices' cones are
+                # integrated exactly at run time (slower near them; bake scene tables for speed)
+                from .integrals import ExactConesFor
+
+                blocks = ExactConesFor(blocks, scene)
+                self.exact_cone_vertices = int(np.count_nonzero(blocks.exact_vertices))
+                uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
             if tables.scope == "generic" and uncovered:
                 import warnings
 
                 warnings.warn(
-                    f"{uncovered} of {len(blocks.vertex_support)} shared vertices are not orthogonal corners "
-                    "or saddles, so the generic tables carry no residual for them: within about 1.5 h of "
-                    "them gamma can be off by up to ~0.5; bake scene tables (sphprep tables --scene) for "
-                    "exact results", stacklevel=2)
+                    f"{uncovered} of {len(blocks.vertex_support)} shared vertices have no residual (the generic "
+                    "tables cover only orthogonal corners and saddles"
+                    + (", and exact cones were turned off" if not exact_cones else
+                       "; these cones are not planar") +
+                    "): within about 1.5 h of them gamma can be off by up to ~0.5; bake scene tables "
+                    "(sphprep tables --scene) for exact results", stacklevel=2)
             self.uncovered_vertices = uncovered
         self.blocks = blocks
         if not hasattr(self, "uncovered_vertices"):

@@ -447,3 +447,39 @@ class ExactBlocks:
             value[sel] = cone_solid(pts[sel], apex, rays, normals, self._kern, self.h)
             grad[sel] = cone_solid_grad(pts[sel], apex, rays, normals, self._kern, self.h)
         return value, grad
+
+
+class ExactConesFor:
+    """Blocks that take plane and edge terms from ``base`` (e.g. generic tables) and, for the shared
+    vertices ``base`` has no residual for, the vertex cone from the exact integral.
+
+    Generic tables cover only orthogonal corners and saddles; without this, gamma near any other
+    vertex is off by up to ~0.5 and jumps. The exact cone is slow (a few triangle integrals per
+    particle and vertex) but only particles within ``radius`` (default 2h) of such a vertex pay.
+    """
+
+    def __init__(self, base, scene, radius: float | None = None):
+        self.base = base
+        self.kernel = base.kernel
+        self.h = float(base.h)
+        self.plane = base.plane
+        self.edge = base.edge
+        support = np.asarray(base.vertex_support, dtype=np.float64).copy()
+        missing = support <= 0
+        r = 2.0 * self.h if radius is None else float(radius)
+        self._exact = ExactBlocks(scene, self.kernel, self.h, vertex_support=np.where(missing, r, 0.0))
+        self.exact_vertices = missing & (self._exact.vertex_support > 0)
+        support[self.exact_vertices] = self._exact.vertex_support[self.exact_vertices]
+        self.vertex_support = support
+        self.vertex_problems = self._exact.vertex_problems
+
+    def cone(self, vertex_ids, points):
+        ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        value = np.zeros(ids.size)
+        grad = np.zeros((ids.size, 3))
+        exact = self.exact_vertices[ids]
+        for sel, blocks in ((~exact, self.base), (exact, self._exact)):
+            if sel.any():
+                value[sel], grad[sel] = blocks.cone(ids[sel], pts[sel])
+        return value, grad

@@ -269,8 +269,23 @@ def test_generic_tables_warn_about_vertices_they_cannot_correct():
         warnings.simplefilter("error")
         Boundary(scene_of(meshgen.box(), "inside", h=H))  # all corners orthogonal: no warning
     with pytest.warns(UserWarning, match="5 of 5 shared vertices"):
-        b = Boundary(scene_of(meshgen.pyramid(), "outside", h=H))
+        b = Boundary(scene_of(meshgen.pyramid(), "outside", h=H), exact_cones=False)
     assert b.uncovered_vertices == 5
+
+
+def test_generic_tables_with_exact_cones_are_accurate_at_non_orthogonal_vertices():
+    """The default: plane and edge terms from the shipped tables, the pyramid's five vertex cones
+    integrated exactly; the error is the tables' again."""
+    import warnings
+
+    sc = scene_of(meshgen.pyramid(), "outside", h=H)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        b = Boundary(sc)
+    assert b.exact_cone_vertices == 5 and b.uncovered_vertices == 0
+    pts = np.vstack([band_points(sc, H, 3000, seed=31), sc.vertex_position])
+    err = np.abs(b.gamma(pts) - reference.gamma(sc, pts, H))
+    assert err.max() < 1e-4
 
 
 def test_kernel_mismatch_between_request_and_tables_is_refused():
