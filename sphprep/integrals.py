@@ -455,7 +455,7 @@ class ExactConesFor:
 
     Generic tables cover only orthogonal corners and saddles; without this, gamma near any other
     vertex is off by up to ~0.5 and jumps. The exact cone is slow (a few triangle integrals per
-    particle and vertex) but only particles within ``radius`` (default 2h) of such a vertex pay.
+    particle and vertex) but only particles within ``radius`` (default 1.5h) of such a vertex pay.
     """
 
     def __init__(self, base, scene, radius: float | None = None):
@@ -466,7 +466,9 @@ class ExactConesFor:
         self.edge = base.edge
         support = np.asarray(base.vertex_support, dtype=np.float64).copy()
         missing = support <= 0
-        r = 2.0 * self.h if radius is None else float(radius)
+        # measured residual supports reach 1.43 h (pyramid apex, L-saddle); farther out a cone no
+        # longer stands for the scene around its vertex, so its residual must not be applied there
+        r = 1.5 * self.h if radius is None else float(radius)
         self._exact = ExactBlocks(scene, self.kernel, self.h, vertex_support=np.where(missing, r, 0.0))
         self.exact_vertices = missing & (self._exact.vertex_support > 0)
         support[self.exact_vertices] = self._exact.vertex_support[self.exact_vertices]
