@@ -34,7 +34,7 @@ import numpy as np
 
 from .errors import SphprepError
 from .kernels import Kernel
-from .reference import (_GENERIC_DIRS, ETA_FACTOR, TAU_REL, _check_h, _points, radial_for, triangle_integrals,
+from .reference import (TAU_REL, two_sided_mean, _check_h, _points, radial_for, triangle_integrals,
                         triangle_local)
 
 __all__ = ["Cone", "cone_solid", "cone_solid_grad", "cone_solid_angle"]
@@ -206,25 +206,8 @@ class Cone:
         return val, grad, dist
 
     def _two_sided(self, Xa, nrm, tau):
-        eta = ETA_FACTOR * tau
-        out = np.full(len(Xa), np.nan)
-        todo = np.arange(len(Xa))
-        for u_dir in [nrm] + [np.broadcast_to(g, nrm.shape) for g in _GENERIC_DIRS]:
-            u = u_dir[todo]
-            ln = np.linalg.norm(u, axis=1)
-            ok_dir = ln > 0
-            u = u / np.where(ok_dir, ln, 1.0)[:, None]
-            Xs = np.concatenate([Xa[todo] + eta * u, Xa[todo] - eta * u])
-            v2, _, b2 = self._evaluate(Xs, True, False, resolve=False)
-            m = len(todo)
-            ok = ok_dir & (b2[:m] > 0.05 * eta) & (b2[m:] > 0.05 * eta)
-            out[todo[ok]] = 0.5 * (v2[:m] + v2[m:])[ok]
-            todo = todo[~ok]
-            if len(todo) == 0:
-                break
-        if len(todo):  # pragma: no cover
-            raise SphprepError("cannot resolve points on the cone surface (the cone folds onto itself)")
-        return out
+        return two_sided_mean(self._evaluate, Xa, nrm, tau,
+                              "cannot resolve points on the cone surface (the cone folds onto itself)")
 
     # ---- public ---------------------------------------------------------------------------
     def solid(self, points) -> np.ndarray:

@@ -438,6 +438,33 @@ _GENERIC_DIRS = [np.array(v) / np.linalg.norm(v) for v in ([0.5377, 0.8191, -0.2
                                                             [0.8417, -0.4903, 0.2262])]
 
 
+def two_sided_mean(evaluate, Xa, first_dir, tau, failure: str):
+    """Value at points on a surface as the mean of the values a small step ``ETA_FACTOR * tau``
+    to either side, along ``first_dir`` (the pseudo-normal) or, where that step does not clear the
+    surface, along fixed generic directions. ``evaluate(X, True, False, resolve=False)`` returns
+    (values, _, distance to the surface). Shared by the mesh reference and the exact cone."""
+    eta = ETA_FACTOR * tau
+    out = np.full(len(Xa), np.nan)
+    todo = np.arange(len(Xa))
+    for u_dir in [first_dir] + [np.broadcast_to(g, first_dir.shape) for g in _GENERIC_DIRS]:
+        u = u_dir[todo]
+        nrm = np.linalg.norm(u, axis=1)
+        ok_dir = nrm > 0
+        u = u / np.where(ok_dir, nrm, 1.0)[:, None]
+        Xs = np.concatenate([Xa[todo] + eta * u, Xa[todo] - eta * u])
+        v2, _, b2 = evaluate(Xs, True, False, resolve=False)
+        m = len(todo)
+        ok = ok_dir & (b2[:m] > 0.05 * eta) & (b2[m:] > 0.05 * eta)
+        out[todo[ok]] = 0.5 * (v2[:m] + v2[m:])[ok]
+        todo = todo[~ok]
+        if len(todo) == 0:
+            break
+    if len(todo):  # pragma: no cover - needs a surface folded within eta of itself
+        raise SphprepError(failure)
+    return out
+
+
+
 class Reference:
     """The exact reference bound to one mesh, one h and one kernel (builds the spatial index once).
 
@@ -664,26 +691,8 @@ class Reference:
         O(eta^2 |W'| area) (~1e-17 for eta = 1e-9 h).  A direction whose two points are not
         clearly off the surface (a sharp spike) is replaced by a generic one.
         """
-        eta = ETA_FACTOR * tau
-        out = np.full(len(Xa), np.nan)
-        todo = np.arange(len(Xa))
-        dirs = [pn] + [np.broadcast_to(g, pn.shape) for g in _GENERIC_DIRS]
-        for u_dir in dirs:
-            u = u_dir[todo]
-            nrm = np.linalg.norm(u, axis=1)
-            ok_dir = nrm > 0
-            u = u / np.where(ok_dir, nrm, 1.0)[:, None]
-            Xs = np.concatenate([Xa[todo] + eta * u, Xa[todo] - eta * u])
-            v2, _, b2 = self._evaluate(Xs, True, False, resolve=False)
-            m = len(todo)
-            ok = ok_dir & (b2[:m] > 0.05 * eta) & (b2[m:] > 0.05 * eta)
-            out[todo[ok]] = 0.5 * (v2[:m] + v2[m:])[ok]
-            todo = todo[~ok]
-            if len(todo) == 0:
-                break
-        if len(todo):  # pragma: no cover - needs a surface folded within eta of itself
-            raise SphprepError("cannot resolve points lying on the surface where it folds onto itself within 1e-9 h")
-        return out
+        return two_sided_mean(self._evaluate, Xa, pn, tau,
+                              "cannot resolve points lying on the surface where it folds onto itself within 1e-9 h")
 
     # ---- public ---------------------------------------------------------------------
     def _scaled(self, points):
