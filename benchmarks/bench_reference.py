@@ -15,6 +15,7 @@ Writes ``bench_reference.json`` and ``bench_reference.png`` (matplotlib) into --
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 import os
 import time
@@ -23,6 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from sphprep import kernels, reference
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from independent import ray_cast_solid, rotation, s1_closed_form  # noqa: E402
 
 MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
@@ -37,12 +41,6 @@ def box(lo, hi):
     return v, np.array(f, np.int64)
 
 
-def rotation(seed):
-    q, r = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    return q if np.linalg.det(q) > 0 else -q
-
-
 def near_surface(V, F, h, n, seed):
     rng = np.random.default_rng(seed)
     f = rng.integers(0, len(F), n)
@@ -51,58 +49,6 @@ def near_surface(V, F, h, n, seed):
     nrm = np.cross(V[F[f, 1]] - V[F[f, 0]], V[F[f, 2]] - V[F[f, 0]])
     nrm /= np.linalg.norm(nrm, axis=1)[:, None]
     return p + rng.uniform(-h, h, (n, 1)) * nrm
-
-
-def s1_closed_form(d, kernel, h):
-    k = kernels.get(kernel)
-    a = abs(d)
-    if a >= h:
-        return 0.0 if d > 0 else 1.0
-    x, w = np.polynomial.legendre.leggauss(20)
-    mom = 0.0
-    for lo, hi in ((a, max(a, 0.5 * h)), (max(a, 0.5 * h), h)):
-        r = 0.5 * (hi - lo) * x + 0.5 * (hi + lo)
-        mom += 0.5 * (hi - lo) * np.sum(w * k.W(r, h) * r)
-    tail = 2 * np.pi * (float(k.F(h, h)) - float(k.F(a, h))) - 2 * np.pi * a * mom
-    return tail if d >= 0 else 1.0 - tail
-
-
-def ray_cast_solid(V, F, x, h, ndir):
-    """gamma' by ray casting over Fibonacci directions with exact radial integration (as in the tests)."""
-    k = kernels.get("poly6")
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    cen = (a + b + c) / 3
-    rad = np.max(np.linalg.norm(np.stack([a, b, c]) - cen, axis=2), axis=0)
-    keep = np.linalg.norm(cen - x, axis=1) < h + rad
-    a, b, c = a[keep], b[keep], c[keep]
-    e1, e2 = b - a, c - a
-    n = np.cross(e1, e2)
-    n /= np.linalg.norm(n, axis=1)[:, None]
-    s = x - a
-    q = np.cross(s, e1)
-    te = np.einsum("tc,tc->t", e2, q)
-    i = np.arange(ndir) + 0.5
-    z = 1 - 2 * i / ndir
-    phi = i * np.pi * (3 - np.sqrt(5))
-    dirs = np.column_stack([np.sqrt(1 - z * z) * np.cos(phi), np.sqrt(1 - z * z) * np.sin(phi), z])
-    Fh = float(k.F(h, h))
-    total, exits = 0.0, []
-    for lo in range(0, ndir, 4000):
-        w = dirs[lo:lo + 4000]
-        p = np.cross(w[:, None, :], e2[None])
-        inv = 1.0 / np.einsum("tc,ktc->kt", e1, p)
-        u = np.einsum("tc,ktc->kt", s, p) * inv
-        v = (w @ q.T) * inv
-        t = te[None] * inv
-        hit = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < h)
-        ent = np.where(w @ n.T < 0, 1.0, -1.0)
-        total += np.sum(np.where(hit, ent * (Fh - k.F(np.where(hit, t, h), h)), 0.0))
-        tt = np.where(hit, t, np.inf)
-        j = np.argmin(tt, axis=1)
-        crossed = np.isfinite(tt.min(axis=1))
-        exits.append(ent[np.arange(len(w)), j][crossed] < 0)
-    s0 = float(np.mean(np.concatenate(exits)) > 0.5)
-    return s0 * 4 * np.pi * Fh + 4 * np.pi / ndir * total
 
 
 def load_real(name):
@@ -201,7 +147,7 @@ def accuracy(quick):
         # ray casting (accuracy limited by the direction set: it converges towards the reference)
         nd = 20000 if quick else 80000
         sel = pts[:4] if quick else pts[:8]
-        rc = np.array([ray_cast_solid(V, F, x, h, nd) for x in sel])
+        rc = np.array([ray_cast_solid(V, F, x, h, ndir=nd) for x in sel])
         out[f"fandisk_vs_ray_casting_{nd}_dirs_max_abs"] = float(np.abs(rc - (1 - g0[: len(sel)])).max())
     # integrals.S2 at a convex box edge
     try:
