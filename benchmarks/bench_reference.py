@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sphprep import kernels, reference
+from sphprep import reference
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from independent import ray_cast_solid, rotation, s1_closed_form  # noqa: E402

@@ -253,13 +253,11 @@ class CellGrid:
         value = np.zeros(n_labels + 1, np.int8)
         if n_labels:
             # one representative node per region; regions on the grid boundary are outside the mesh box
-            flat_labels = labels.ravel()
             reps = ndimage.minimum_position(np.arange(n_nodes).reshape(node_shape), labels, np.arange(1, n_labels + 1))
             reps = np.asarray(reps, np.int64).reshape(-1, 3)
             pts = self.lo + reps * self.cell
             w = winding_number(pts, triangles) if len(triangles) else np.zeros(len(pts))
             value[1:] = np.clip(np.rint(w) + outside_value, 0, 1).astype(np.int8)
-            del flat_labels
         self.node_labels = labels
         self.node_value = value
         self.outside_value = int(outside_value)

@@ -498,10 +498,6 @@ def test_exact_blocks_cone_passes_the_vertex_shape(monkeypatch):
 
 
 def test_exact_blocks_cone_with_the_real_cone_module():
-    try:
-        from sphprep import cone  # noqa: F401  (written in parallel; skip until it imports)
-    except Exception as exc:  # pragma: no cover
-        pytest.skip(f"sphprep.cone is not importable yet: {exc}")
     blocks = ExactBlocks(_corner_scene(), "poly6", h=1.0)
     # at the apex of an orthogonal corner the solid octant holds 1/8 of the ball; farther than h
     # from the third face it is the wedge of the other two (S2), outside one face only S1 of it

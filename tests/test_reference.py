@@ -28,7 +28,7 @@ MESHES = Path(__file__).parents[2] / "shared" / "meshes"
 # ---------------------------------------------------------------------------------------
 # independent truth (tests/independent.py) and helpers
 # ---------------------------------------------------------------------------------------
-from independent import fibonacci_directions, ray_cast_solid, rotation, s1_closed_form  # noqa: E402,F401
+from independent import ray_cast_solid, rotation, s1_closed_form  # noqa: E402
 
 def signed_volume(V, F):
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
