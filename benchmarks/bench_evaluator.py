@@ -23,8 +23,12 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import meshgen  # noqa: E402
 
-from sphprep import Boundary, bake_tables, prepare_mesh, reference  # noqa: E402
-from sphprep.integrals import ExactBlocks  # noqa: E402
+from sphprep import bake_tables, boundary_for, prepare_mesh  # noqa: E402
+from sphprep.exact import reference  # noqa: E402
+from sphprep.exact.integrals import ExactBlocks  # noqa: E402
+from sphprep.geometry import vertex_cones  # noqa: E402
+from sphprep.runtime.evaluator import Boundary  # noqa: E402
+from sphprep.runtime.lookup import orthogonal_octants  # noqa: E402
 
 OUT = ROOT / "out" / "bench_evaluator"
 SHAPES = {
@@ -91,11 +95,11 @@ def accuracy(n_points: int) -> list[dict]:
             t0 = time.perf_counter()
             tables = bake_tables(h, scene=scene, progress=None)
             bake_s = time.perf_counter() - t0
-            err_scene = np.abs(Boundary(scene, tables).gamma(pts) - exact)
+            err_scene = np.abs(boundary_for(scene, tables).gamma(pts) - exact)
             t0 = time.perf_counter()
-            err_gen_exact = np.abs(Boundary(scene, h=h).gamma(pts) - exact)  # default: exact cones
+            err_gen_exact = np.abs(boundary_for(scene, h=h).gamma(pts) - exact)  # default: exact cones
             gen_exact_s = time.perf_counter() - t0
-            err_gen = np.abs(Boundary(scene, h=h, exact_cones=False).gamma(pts) - exact)
+            err_gen = np.abs(boundary_for(scene, h=h, exact_cones=False).gamma(pts) - exact)
             # generic tables carry residuals for orthogonal vertices only
             ortho = orthogonal_vertex_mask(scene)
             other = scene.vertex_position[~ortho]
@@ -115,10 +119,9 @@ def accuracy(n_points: int) -> list[dict]:
 
 
 def orthogonal_vertex_mask(scene):
-    from sphprep.lookup import orthogonal_octants, vertex_cones
-
     cones = vertex_cones(scene)
-    return np.array([orthogonal_octants(r, n) is not None for (_, r, n) in cones], bool)
+    angles = [scene.vertex_sector_angle[scene.vertex_slice(s)] for s in range(len(cones))]
+    return np.array([orthogonal_octants(r, n, a) is not None for (_, r, n), a in zip(cones, angles)], bool)
 
 
 def real_meshes() -> list[dict]:
@@ -140,8 +143,8 @@ def real_meshes() -> list[dict]:
             # scene tables would need one |cone| table per vertex (every vertex of a curved mesh is
             # its own shape, 2-3 s each to bake): too slow here, so the exact cone stands in for
             # them (alg1-exact: the model's own error) next to the generic tables (no residuals)
-            for label, make in (("generic tables", lambda: Boundary(scene, h=h)),
-                                ("alg1-exact", lambda: Boundary(scene, blocks=ExactBlocks(scene, "poly6", h)))):
+            for label, make in (("generic tables", lambda: boundary_for(scene, h=h)),
+                                ("alg1-exact", lambda: Boundary(scene, ExactBlocks(scene, "poly6", h)))):
                 t0 = time.perf_counter()
                 b = make()
                 setup = time.perf_counter() - t0
@@ -161,7 +164,7 @@ def speed(n: int) -> dict:
     v, f = meshgen.box()
     scene = prepare_mesh(trimesh.Trimesh(v, f, process=False), fluid="inside", h=h)
     t0 = time.perf_counter()
-    b = Boundary(scene)
+    b = boundary_for(scene)
     setup = time.perf_counter() - t0
     x = np.random.default_rng(0).uniform(0, 1, (n, 3))
     runs = {}

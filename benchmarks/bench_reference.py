@@ -1,4 +1,4 @@
-"""Benchmark of the exact reference (sphprep.reference): speed in point-triangle pairs per second, and accuracy.
+"""Benchmark of the exact reference (sphprep.exact.reference): speed in point-triangle pairs per second, and accuracy.
 
 Run:  python benchmarks/bench_reference.py [--quick] [--out DIR] [--no-plot]
 
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sphprep import reference
+from sphprep.exact import reference
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from independent import ray_cast_solid, rotation, s1_closed_form  # noqa: E402
@@ -151,7 +151,7 @@ def accuracy(quick):
         out[f"fandisk_vs_ray_casting_{nd}_dirs_max_abs"] = float(np.abs(rc - (1 - g0[: len(sel)])).max())
     # integrals.S2 at a convex box edge
     try:
-        from sphprep import integrals
+        from sphprep.exact import integrals
 
         V, F = box((0, 0, 0), (6, 6, 6))
         yz = rng.uniform(-1.3, 1.3, (400, 2))

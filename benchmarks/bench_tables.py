@@ -7,8 +7,8 @@ Usage (from the repository root)::
     python benchmarks/bench_tables.py lookup    [--n N]
 
 ``generic`` bakes the generic tables at a few resolutions (float32 storage, as
-shipped) and prints bake seconds, bytes and max/RMS error for linear and cubic
-interpolation; ``scene`` does the same for the scene tables of one mesh
+shipped) and prints bake seconds, bytes and max/RMS error of the stored cubic
+B-spline coefficients; ``scene`` does the same for the scene tables of one mesh
 (default: the bundled 7_8ths_cube); ``lookup`` times the runtime lookups
 (values and gradients) per million queries. Everything is measured, nothing
 is asserted.
@@ -26,8 +26,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sphprep import bake  # noqa: E402
-from sphprep.lookup import EdgeLookup, GridStack, OctantLookup, PlaneLookup  # noqa: E402
+from sphprep.bake import tables as bake  # noqa: E402
+from sphprep.facade import default_tables  # noqa: E402
+from sphprep.prep.scene import prepare_mesh  # noqa: E402
+from sphprep.runtime.lookup import EdgeLookup, GridStack, OctantLookup, PlaneLookup  # noqa: E402
 
 
 def _rows(tables, seconds, path):
@@ -35,17 +37,16 @@ def _rows(tables, seconds, path):
     out = []
     for name, e in tables.entries.items():
         a = e.attrs
-        out.append((name, "x".join(map(str, e.shape)), a.get("max_error_linear"), a.get("rms_error_linear"),
-                    a.get("max_error_cubic"), a.get("rms_error_cubic"), a.get("max_grad_error_cubic")))
+        out.append((name, "x".join(map(str, e.shape)), a.get("max_error"), a.get("rms_error"),
+                    a.get("max_grad_error")))
     return size, out
 
 
 def _print_table(label, seconds, size, rows):
     print(f"\n{label}: baked in {seconds:.1f} s, file {size / 1024:.0f} KiB")
-    print(f"  {'table':<20s} {'shape':>12s} {'lin max':>9s} {'lin rms':>9s} {'cub max':>9s} {'cub rms':>9s} "
-          f"{'cub grad':>9s}")
-    for name, shape, lm, lr, cm, cr, cg in rows:
-        print(f"  {name:<20s} {shape:>12s} {lm:9.2e} {lr:9.2e} {cm:9.2e} {cr:9.2e} {cg:9.2e}")
+    print(f"  {'table':<20s} {'shape':>12s} {'max':>9s} {'rms':>9s} {'grad max':>9s}")
+    for name, shape, cm, cr, cg in rows:
+        print(f"  {name:<20s} {shape:>12s} {cm:9.2e} {cr:9.2e} {cg:9.2e}")
 
 
 def generic(args):
@@ -68,8 +69,6 @@ def generic(args):
 
 
 def scene(args):
-    from sphprep.scene import prepare_mesh
-
     mesh = Path(args.mesh) if args.mesh else ROOT.parent / "shared" / "meshes" / "7_8ths_cube.stl"
     sc = prepare_mesh(mesh, fluid=args.fluid)
     h = args.h if args.h else 0.1 * float(np.linalg.norm(np.ptp(sc.vertices, axis=0)))
@@ -98,19 +97,17 @@ def _time(fn, repeat=3):
 
 
 def lookup(args):
-    from sphprep.tables import default_tables
-
     n = args.n
     rng = np.random.default_rng(0)
     tables = default_tables(args.kernel, h=1.0)
-    for interp in ("linear", "cubic"):
-        t = tables.with_interpolation(interp)
+    for interp in ("cubic",):
+        t = tables
         pe = t.entries["plane"]
-        plane = PlaneLookup(pe.values, pe.extra["slope"], pe.grid_lo[0], pe.grid_step[0], interp)
+        plane = PlaneLookup(pe.values, pe.extra["slope"], pe.grid_lo[0], pe.grid_step[0])
         ee = t.entries["edge"]
-        edge = EdgeLookup(GridStack(ee.values[None], ee.grid_lo, ee.grid_step, interp), plane)
+        edge = EdgeLookup(GridStack(ee.values[None], ee.grid_lo, ee.grid_step), plane)
         oe = t.entries["octant"]
-        octant = OctantLookup(GridStack(oe.values[None], oe.grid_lo, oe.grid_step, interp))
+        octant = OctantLookup(GridStack(oe.values[None], oe.grid_lo, oe.grid_step))
         u = rng.uniform(-1, 1, n)
         beta = rng.uniform(0.1, 3.0, n)
         a, b = rng.uniform(-0.7, 0.7, (2, n))

@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sphprep import prepare_mesh, reference
+from sphprep import prepare_mesh
+
+from sphprep.exact import reference
 
 HERE = Path(__file__).parent
 SPACING = 0.04

@@ -1,37 +1,41 @@
 """sphprep: triangle meshes to SPH fluid boundaries, after Fujisawa & Miura (Pacific Graphics 2015).
 
-Public API (kept small; everything else is an implementation module):
+The public API is this small lazy facade (each name loads its layer on first use):
 
-- :func:`prepare_mesh`, :class:`Scene`, :func:`load_scene` — mesh → boundary scene (``sphprep.scene``)
-- :func:`bake_tables`, :class:`Tables`, :func:`load_tables`, :func:`default_tables` — gamma tables
-- :class:`Boundary` — the runtime evaluator of Algorithm 1
-- :class:`SphprepError` — every refusal
-- ``sphprep.kernels``, ``sphprep.integrals``, ``sphprep.reference`` — kernels, exact blocks, exact reference
+- :func:`prepare_mesh`, :class:`Scene`, :func:`load_scene` — mesh → scene (``sphprep.prep``)
+- :func:`bake_tables` — exact integrals → tables (``sphprep.bake``); :func:`load_tables`, :class:`Tables`
+- :func:`boundary_for` — the one-call entry: a :class:`Boundary` with shipped or given tables
+- :class:`Boundary` — the runtime evaluator of Algorithm 1 (``sphprep.runtime``), explicit tables or blocks
+- :func:`default_tables` — the shipped generic tables; :class:`SphprepError` — every refusal
+
+Layers (each imports only those before it): top-level modules, ``prep``, ``exact``, ``bake``,
+``runtime``, the facade, ``tools``, ``cli`` (docs/architecture.md).
 """
 from __future__ import annotations
 
-from ._version import __version__
-from .errors import SphprepError
+import importlib
+from typing import Any
+
+from sphprep._version import __version__
+from sphprep.errors import SphprepError
 
 _LAZY = {
-    "prepare_mesh": "scene",
-    "Scene": "scene",
-    "load_scene": "scene",
-    "bake_tables": "tables",
-    "Tables": "tables",
-    "load_tables": "tables",
-    "default_tables": "tables",
-    "Boundary": "evaluator",
+    "prepare_mesh": "sphprep.prep.scene",
+    "Scene": "sphprep.prep.scene",
+    "load_scene": "sphprep.prep.scene",
+    "bake_tables": "sphprep.bake",
+    "Tables": "sphprep.tables_file",
+    "load_tables": "sphprep.tables_file",
+    "default_tables": "sphprep.facade",
+    "boundary_for": "sphprep.facade",
+    "Boundary": "sphprep.runtime.evaluator",
 }
 
 __all__ = ["__version__", "SphprepError", *_LAZY]
 
 
-def __getattr__(name):
-    # Lazy so that `import sphprep` (and the CLI) stay fast and modules load only when used.
+def __getattr__(name: str) -> Any:
+    # Lazy so that `import sphprep` (and the CLI) stay fast and layers load only when used.
     if name in _LAZY:
-        import importlib
-
-        module = importlib.import_module(f".{_LAZY[name]}", __name__)
-        return getattr(module, name)
+        return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'sphprep' has no attribute {name!r}")

@@ -20,7 +20,9 @@ from ._version import __version__
 from .errors import SphprepError
 
 #: Current schema version of each file kind; readers accept exactly these.
-SCHEMA_VERSIONS = {"scene": 1, "tables": 1}
+SCHEMA_VERSIONS = {"scene": 2, "tables": 2}
+#: the command that regenerates each file kind (named in refusals)
+REGENERATE_WITH = {"scene": "sphprep mesh", "tables": "sphprep tables"}
 
 
 def sha256_file(path: str | os.PathLike) -> str:
@@ -94,7 +96,7 @@ def open_h5(path: str | os.PathLike, kind: str) -> Iterator[h5py.File]:
     if version != SCHEMA_VERSIONS[kind]:
         raise SphprepError(
             f"{path} has {kind} schema version {version}, this sphprep reads version "
-            f"{SCHEMA_VERSIONS[kind]}; regenerate the file with sphprep {__version__}")
+            f"{SCHEMA_VERSIONS[kind]}; regenerate it with `{REGENERATE_WITH[kind]}` (sphprep {__version__})")
     try:
         with h5py.File(path, "r") as f:
             yield f

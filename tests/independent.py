@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sphprep import kernels
+from sphprep.exact import kernels
 
 
 def s1_closed_form(d: float, kernel: str, h: float) -> float:

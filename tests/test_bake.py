@@ -6,11 +6,16 @@ import pytest
 from scipy import integrate
 
 import meshgen
-from sphprep import SphprepError, bake, kernels
-from sphprep.cone import cone_solid, cone_solid_grad
-from sphprep.integrals import S2, S2_and_grad
-from sphprep.lookup import EdgeLookup, GridStack, PlaneLookup, TableBlocks, wedge_distances
-from sphprep.scene import prepare_mesh
+from sphprep import SphprepError
+from sphprep.bake import tables as bake
+from sphprep.exact import kernels
+from sphprep.exact.cone import cone_solid, cone_solid_grad
+from sphprep.exact.integrals import S2, S2_and_grad
+from sphprep.bake.spline import EdgeLookup, GridStack, PlaneLookup
+from sphprep.exact.integrals import ExactBlocks
+from sphprep.geometry import wedge_distances
+from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.lookup import TableBlocks
 
 SMALL = {"plane": 128, "edge": (12, 16), "octant": 12, "slice": 16, "vertex": 10}
 H = 0.2
@@ -21,9 +26,9 @@ def generic():
     return bake.bake_tables(H, kernel="poly6", resolution=SMALL, validation=1500, seed=1)
 
 
-def _plane_lookup(tables, interp=None):
+def _plane_lookup(tables):
     p = tables.entries["plane"]
-    return PlaneLookup(p.values, p.extra["slope"], p.grid_lo[0], p.grid_step[0], interp or tables.interpolation)
+    return PlaneLookup(p.values, p.extra["slope"], p.grid_lo[0], p.grid_step[0])
 
 
 def _s1_quadrature(kernel, d):
@@ -35,9 +40,9 @@ def _s1_quadrature(kernel, d):
 
 @pytest.mark.parametrize("kernel", ["poly6", "wendland"])
 def test_plane_table_against_independent_quadrature_and_monotone(kernel):
-    ctx = bake._Context(kernel, "cubic", "float64", 500, np.random.default_rng(2), None)
+    ctx = bake._Context(kernel, "float64", 500, np.random.default_rng(2), None)
     plane = bake.bake_plane(ctx, 64)
-    lookup = PlaneLookup(plane.values, plane.extra["slope"], -1.0, plane.grid_step[0], "cubic")
+    lookup = PlaneLookup(plane.values, plane.extra["slope"], -1.0, plane.grid_step[0])
     u = np.random.default_rng(5).uniform(-1, 1, 60)
     truth = _s1_quadrature(kernel, u)
     if kernel == "poly6":  # closed form: 315/256 int_u^1 (1 - z^2)^4 dz
@@ -62,7 +67,7 @@ def test_generic_edge_table_against_exact_s2_off_grid(generic):
                            np.pi - 10 ** rng.uniform(-5, -1, n // 4)])
     r, t = np.sqrt(rng.uniform(0, 1, n)), rng.uniform(0, 2 * np.pi, n)
     d1, d2 = wedge_distances(beta, r * np.cos(t), r * np.sin(t))
-    lookup = EdgeLookup(GridStack(e.values[None], e.grid_lo, e.grid_step, "cubic"), _plane_lookup(generic))
+    lookup = EdgeLookup(GridStack(e.values[None], e.grid_lo, e.grid_step), _plane_lookup(generic))
     v, g1, g2 = lookup(beta, d1, d2)
     ev, eg1, eg2 = S2_and_grad(beta, d1, d2, "poly6", 1.0)
     assert np.max(np.abs(v - ev)) <= 1.5 * e.max_error
@@ -76,16 +81,24 @@ def test_generic_edge_table_against_exact_s2_off_grid(generic):
     assert np.max(np.abs(v - ev)[near_pi]) <= e.max_error
 
 
-def test_edge_validation_sees_both_interpolations(generic):
+def test_edge_table_stores_validated_bspline_coefficients(generic):
     e = generic.entries["edge"]
-    assert e.attrs["max_error_cubic"] < e.attrs["max_error_linear"] / 10  # why cubic is the default
-    assert e.attrs["n_validation"] == 1500 and e.attrs["interpolation"] == "cubic"
+    assert e.stored == "bspline3_coefficients" and e.attrs["n_validation"] == 1500
+    assert not any(k.endswith(("_linear", "_cubic")) for k in e.attrs)
+    # the stored array is the coefficients, not the node values: they differ where S2 curves
+    lo, step = e.grid_lo, e.grid_step
+    j = np.array([e.shape[0] // 2, e.shape[1] // 2, 3])
+    node = lo + j * step
+    d1, d2 = wedge_distances(node[0], node[1], node[2])
+    value = S2(node[0], d1, d2, "poly6", 1.0)
+    v, _ = GridStack(e.values[None], lo, step)(node[None])
+    assert abs(v[0] - value) <= 1.5 * e.max_error and e.values[tuple(j)] != pytest.approx(value, abs=1e-9)
 
 
 def test_octant_table_against_exact_cone(generic):
     e = generic.entries["octant"]
     x = np.random.default_rng(12).uniform(-1, 1, (1500, 3))
-    v, g = GridStack(e.values[None], e.grid_lo, e.grid_step, "cubic")(x)
+    v, g = GridStack(e.values[None], e.grid_lo, e.grid_step)(x)
     truth = cone_solid(x, np.zeros(3), bake.OCTANT_RAYS, bake.OCTANT_NORMALS, "poly6", 1.0)
     grad = cone_solid_grad(x, np.zeros(3), bake.OCTANT_RAYS, bake.OCTANT_NORMALS, "poly6", 1.0)
     assert np.max(np.abs(v - truth)) <= 1.5 * e.max_error
@@ -134,7 +147,6 @@ def test_generic_tables_cover_box_and_l_prism_through_table_blocks(generic):
         vid = rng.integers(0, len(sc.vertex_position), 600)
         pts = sc.vertex_position[vid] + rng.uniform(-1, 1, (600, 3)) * H
         v, g = tb.cone(vid, pts)
-        from sphprep.integrals import ExactBlocks
 
         ve, ge = ExactBlocks(sc, "poly6", H).cone(vid, pts)
         assert np.max(np.abs(v - ve)) <= 4 * generic.entries["octant"].max_error
@@ -143,10 +155,9 @@ def test_generic_tables_cover_box_and_l_prism_through_table_blocks(generic):
 def test_tol_grows_resolution_until_met_and_says_when_it_cannot(monkeypatch):
     # a single open triangle needs only the plane table, which makes this quick
     plate = prepare_mesh((np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]]), np.array([[0, 1, 2]])), allow_open=True)
-    t = bake.bake_tables(1.0, kernel="poly6", scene=plate, tol=1e-6, interpolation="linear", validation=400)
+    t = bake.bake_tables(1.0, kernel="poly6", scene=plate, tol=1e-11, validation=400)
     p = t.entries["plane"]
-    assert p.max_error <= 1e-6 and p.attrs["tol_met"] and p.attrs["resolution"][0] > 256
-    assert p.attrs["max_error_linear"] == p.max_error
+    assert p.max_error <= 1e-11 and p.attrs["tol_met"] and p.attrs["resolution"][0] > 256
     monkeypatch.setattr(bake, "MAX_TABLE_NODES", 5000)
     t = bake.bake_tables(1.0, kernel="poly6", scene=plate, tol=1e-17, validation=400)
     p = t.entries["plane"]
@@ -185,7 +196,7 @@ def test_l_prism_tri_prism_and_leave_out_reports():
     assert t.info["scene"]["vertex_shapes"] == 2
     for k in ("edges/slice_000", "edges/slice_001", "edges/slice_002"):
         e = t.entries[k]
-        lookup = EdgeLookup(GridStack(e.values[None], e.grid_lo[None], e.grid_step[None], "cubic"),
+        lookup = EdgeLookup(GridStack(e.values[None], e.grid_lo[None], e.grid_step[None]),
                             _plane_lookup(t), np.array([e.attrs["beta"]]))
         rng = np.random.default_rng(15)
         r, th = np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
@@ -196,7 +207,7 @@ def test_l_prism_tri_prism_and_leave_out_reports():
 
 
 def test_icosphere_what_is_left_out_at_a_given_tol():
-    # the residuals of an icosphere's vertices are not small (DESIGN §5): nothing is left out at tol 1e-2 ...
+    # the residuals of an icosphere's vertices are not small (docs/method.md §5): nothing is left out at tol 1e-2 ...
     sc, t = _scene_bake(meshgen.icosphere(1), tol=1e-2)
     assert t.info["scene"]["vertex_shapes"] == 2 and t.info["scene"]["vertices_left_out"] == 0
     residuals = [t.entries[k].attrs["max_residual"] for k in t.entries if k.startswith("vertices/")]
@@ -270,8 +281,6 @@ def test_shape_grouping_is_rotation_not_reflection():
 
 def _check_scene_blocks(sc, tables):
     """TableBlocks for a scene table set agrees with exact blocks within the recorded errors."""
-    from sphprep.integrals import ExactBlocks
-
     tb = TableBlocks(sc, tables)
     ex = ExactBlocks(sc, "poly6", H)
     rng = np.random.default_rng(17)

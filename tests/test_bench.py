@@ -1,4 +1,4 @@
-"""The benchmark harness (sphprep.bench), its standard scenes (sphprep.scenes) and ``sphprep bench``.
+"""The benchmark harness (sphprep.tools.bench), its standard scenes (sphprep.tools.scenes) and ``sphprep bench``.
 
 Truth: closed-form volumes of the built scenes, the closed-form band volume of a box (Minkowski
 sum) for the uniformity of the particle sampler (binomial tolerance stated below), the exact
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from sphprep import bench, peers, scenes
+from sphprep.tools import bench, peers, scenes
 from sphprep.cli import main
 from sphprep.errors import SphprepError
 

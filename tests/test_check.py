@@ -1,4 +1,4 @@
-"""Tests of the stress suite (sphprep.check, ``sphprep check``) and the hydrostatic tank example.
+"""Tests of the stress suite (sphprep.tools.check, ``sphprep check``) and the hydrostatic tank example.
 
 A fast subset of the suite's cases must pass; the suite's criteria must catch injected faults
 (a jump, a wrong gradient); the case geometry is checked against independent areas and volumes;
@@ -6,9 +6,7 @@ the tank runs a few steps without blowing up or losing particles.
 """
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +14,12 @@ import pytest
 import trimesh
 from click.testing import CliRunner
 
-from sphprep import check
+from sphprep.cli import main
+from sphprep.exact.integrals import S1
+from sphprep.facade import boundary_for
+from sphprep.runtime.evaluator import Boundary
+from sphprep.runtime.lookup import TableBlocks
+from sphprep.tools import check, hydrostatic_tank
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -101,10 +104,7 @@ class _FaultyBlocks:
 
 
 def _faulty(**kw):
-    import sphprep
-    from sphprep.lookup import TableBlocks
-
-    return lambda scene, tables: sphprep.Boundary(scene, blocks=_FaultyBlocks(TableBlocks(scene, tables), **kw))
+    return lambda scene, tables: Boundary(scene, _FaultyBlocks(TableBlocks(scene, tables), **kw))
 
 
 def test_suite_catches_a_small_jump():
@@ -124,8 +124,6 @@ def test_suite_catches_a_wrong_gradient():
 
 
 def test_cli_json_and_refusals():
-    from sphprep.cli import main
-
     runner = CliRunner()
     res = runner.invoke(main, ["check", "--case", "scale/box-1e4", "--tables", "generic", "--json"])
     assert res.exit_code == 0, res.output
@@ -144,12 +142,7 @@ def test_cli_json_and_refusals():
 
 @pytest.fixture(scope="module")
 def tank():
-    path = REPO / "examples" / "hydrostatic_tank.py"
-    spec = importlib.util.spec_from_file_location("hydrostatic_tank", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return hydrostatic_tank
 
 
 def test_tank_mesh_volume(tank):
@@ -163,13 +156,10 @@ def test_tank_mesh_volume(tank):
 
 def test_planes_only_blocks_sum_plane_terms(tank):
     """Next to a convex edge of the obstacle, planes only must give S1(d1) + S1(d2) (exact S1)."""
-    import sphprep
-    from sphprep.integrals import S1
-
     s = tank.OBSTACLE
     scene = tank.make_scene(s)
     tables, _ = tank.make_tables(scene, s.h)
-    planes = sphprep.Boundary(scene, blocks=tank.PlanesOnlyBlocks(sphprep.Boundary(scene, tables).blocks, scene))
+    planes = Boundary(scene, tank.PlanesOnlyBlocks(boundary_for(scene, tables).blocks, scene))
     (x0, y0), (x1, y1), hb = s.obstacle
     # beside the top edge along y at x = x1, both the top and the +x side within h
     d = np.array([[0.3, 0.2], [0.1, 0.5], [0.4, 0.4]]) * s.h

@@ -10,9 +10,10 @@ import trimesh
 from click.testing import CliRunner
 
 import meshgen
-from sphprep import Boundary, reference
+from sphprep import boundary_for
+from sphprep.exact import reference
 from sphprep.cli import main
-from sphprep.scene import prepare_mesh
+from sphprep.prep.scene import prepare_mesh
 
 H = 0.25
 
@@ -52,7 +53,7 @@ def test_formats_round_trip_and_match_the_api(scene_file, tmp_path, fmt):
     out = tmp_path / f"g.{fmt}"
     code, text = run("eval", path, src, "--gradient", "-o", out)
     assert code == 0, text
-    want = Boundary(sc).evaluate(x, gradient=True)
+    want = boundary_for(sc).evaluate(x, gradient=True)
     if fmt == "npy":
         got = np.load(out)
     elif fmt == "csv":
@@ -73,7 +74,7 @@ def test_json_summary_and_reference_error(scene_file, tmp_path):
     code, text = run("eval", path, src, "--json", "--reference")
     assert code == 0, text
     s = json.loads(text)
-    g = Boundary(sc).gamma(x)
+    g = boundary_for(sc).gamma(x)
     assert s["count"] == len(x)
     assert s["gamma_min"] == pytest.approx(g.min()) and s["gamma_max"] == pytest.approx(g.max())
     err = np.abs(g - reference.gamma(sc, x, H))

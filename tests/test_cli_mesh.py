@@ -156,7 +156,7 @@ def test_info_describes_a_scene_and_refuses_other_files(tmp_path):
     assert run(["mesh", EXAMPLE, "--fluid", "inside", "-o", out]).exit_code == 0
     r = run(["info", out])
     assert r.exit_code == 0
-    for text in ("kind        scene (schema version 1)", "step_tank.obj", "fingerprint", "fluid       inside",
+    for text in ("kind        scene (schema version 2)", "step_tank.obj", "fingerprint", "fluid       inside",
                  "11"):
         assert text in r.stdout
     txt = tmp_path / "readme.txt"
@@ -176,15 +176,13 @@ def test_info_describes_a_scene_and_refuses_other_files(tmp_path):
     assert r.exit_code == 2 and "unknown kind 'weather'" in r.stderr
 
 
-def test_info_dispatches_tables_files(tmp_path, monkeypatch):
-    path = tmp_path / "tables.h5"
-    with h5py.File(path, "w") as f:
+def test_info_dispatches_tables_files(tmp_path):
+    shipped = Path(__file__).resolve().parents[1] / "tables" / "generic-poly6.h5"
+    r = run(["info", shipped])
+    assert r.exit_code == 0 and "sphprep tables: generic, kernel poly6" in r.stdout
+    old = tmp_path / "tables.h5"
+    with h5py.File(old, "w") as f:
         f.attrs["sphprep_kind"] = "tables"
         f.attrs["schema_version"] = 1
-    fake = types.ModuleType("sphprep.tables")
-    monkeypatch.setitem(sys.modules, "sphprep.tables", fake)
-    r = run(["info", path])
-    assert r.exit_code == 2 and "cannot describe tables yet" in r.stderr
-    fake.describe = lambda p: f"tables at {Path(p).name}"
-    r = run(["info", path])
-    assert r.exit_code == 0 and r.stdout.strip() == "tables at tables.h5"
+    r = run(["info", old])
+    assert r.exit_code == 2 and "regenerate it with `sphprep tables`" in r.stderr

@@ -11,8 +11,8 @@ import meshgen
 from sphprep.cli import main
 from sphprep.cli.tables import ProgressBar
 from sphprep.h5io import sha256_file
-from sphprep.scene import prepare_mesh
-from sphprep.tables import load_tables
+from sphprep.prep.scene import prepare_mesh
+from sphprep.tables_file import load_tables
 
 FAST = ["--resolution", "edge=8x8,octant=8,plane=64", "--resolution", "slice=8", "--resolution", "vertex=8",
         "--validation", "200"]

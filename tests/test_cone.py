@@ -1,4 +1,4 @@
-"""sphprep.cone (the infinite polyhedral cone |cone|) against the exact mesh reference and closed forms.
+"""sphprep.exact.cone (the infinite polyhedral cone |cone|) against the exact mesh reference and closed forms.
 
 Near a mesh vertex v, inside Ball(x, h) the mesh equals the cone of v's incident faces
 whenever |x - v| + h is below the distance from v to every feature not incident to v,
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import meshgen
-from sphprep import cone, reference
+from sphprep.exact import cone, reference
 from sphprep.errors import SphprepError
 
 

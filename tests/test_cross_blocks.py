@@ -1,10 +1,10 @@
-"""The exact blocks of sphprep.integrals (S1, S2) against the exact mesh reference.
+"""The exact blocks of sphprep.exact.integrals (S1, S2) against the exact mesh reference.
 
 Near the middle of one face of a large box only that face is within h, so
 gamma' = S1(d); near the middle of a long edge only its two faces are, so
 gamma' = S2(beta, d1, d2) at a convex edge (solid = B1 ∩ B2) and
 gamma' = S1(d1) + S1(d2) - S2(beta, d1, d2) at a concave one (solid = B1 ∪ B2), with
-beta = pi - angle(n1, n2) (DESIGN §2-§3).  Both sides are exact (~1e-14); asserted at 1e-11.
+beta = pi - angle(n1, n2) (docs/method.md §2-§3).  Both sides are exact (~1e-14); asserted at 1e-11.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import meshgen
-from sphprep import integrals, reference
+from sphprep.exact import integrals, reference
 
 KERNELS = ["poly6", "cubic", "wendland"]
 

@@ -1,9 +1,9 @@
 """The runtime evaluator (Algorithm 1) against the exact per-triangle reference.
 
 With exact blocks (``integrals.ExactBlocks``) the evaluator's only error is the model's, which
-DESIGN §5 says is zero for one-sheet surfaces once every vertex has its residual, and the
+docs/method.md §5 says is zero for one-sheet surfaces once every vertex has its residual, and the
 second-sheet rule makes thin plates exact away from their rims. With tables the error is the
-tables' interpolation error. Truth is always ``sphprep.reference`` (exact to ~1e-12).
+tables' interpolation error. Truth is always ``sphprep.exact.reference`` (exact to ~1e-12).
 """
 from __future__ import annotations
 
@@ -12,10 +12,13 @@ import pytest
 import trimesh
 
 import meshgen
-from sphprep import SphprepError, reference
-from sphprep.evaluator import Boundary, cone_core, cone_core_active
-from sphprep.integrals import S1, S2, ExactBlocks, dS1, S2_grad
-from sphprep.scene import prepare_mesh
+from sphprep import SphprepError
+from sphprep.exact import reference
+from sphprep.exact.core import cone_core, cone_core_active
+from sphprep.facade import boundary_for, default_tables
+from sphprep.runtime.evaluator import Boundary
+from sphprep.exact.integrals import S1, S2, ExactBlocks, dS1, S2_grad
+from sphprep.prep.scene import prepare_mesh
 
 H = 0.3
 
@@ -40,7 +43,7 @@ def band_points(sc, h, n, seed=0, fluid_only=False):
 
 
 def exact_boundary(sc, h=H):
-    return Boundary(sc, blocks=ExactBlocks(sc, "poly6", h))
+    return Boundary(sc, ExactBlocks(sc, "poly6", h))
 
 
 SHAPES = {
@@ -185,7 +188,7 @@ def test_float32_input_accepted():
 
 def test_cone_core_plus_residual_is_exact_at_a_box_corner():
     """cone_core (the baker's entry point) + C_v reproduces the exact cone integral."""
-    from sphprep.cone import cone_solid
+    from sphprep.exact.cone import cone_solid
 
     rays = np.array([[0, -1.0, 0], [0, 0, -1.0], [-1.0, 0, 0]])
     normals = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
@@ -207,7 +210,7 @@ def test_cone_core_plus_residual_is_exact_at_a_box_corner():
     r = np.linalg.norm(x, axis=1)
     # where no cone feature is active the ball misses the cone: exact is 0 or 1 and C_v is 0 by rule
     assert np.all(np.minimum(np.abs(exact[~active]), np.abs(exact[~active] - 1.0)) < 1e-12)
-    # outside the ball of radius h around the corner the core alone is exact (DESIGN §3)
+    # outside the ball of radius h around the corner the core alone is exact (docs/method.md §3)
     far = active & (r > H * (1 + 1e-9))
     assert far.sum() > 500
     assert np.max(np.abs((value - exact)[far])) < 1e-9
@@ -227,7 +230,7 @@ def l_prism_with_tables():
 def test_scene_tables_meet_1e_4_on_the_l_prism(l_prism_with_tables):
     sc, tables = l_prism_with_tables
     pts = np.vstack([band_points(sc, H, 6000, seed=21), sc.vertex_position, sc.edge_points.mean(axis=1)])
-    err = np.abs(Boundary(sc, tables).gamma(pts) - reference.gamma(sc, pts, H))
+    err = np.abs(boundary_for(sc, tables).gamma(pts) - reference.gamma(sc, pts, H))
     assert err.max() < 1e-4
 
 
@@ -236,13 +239,13 @@ def test_generic_tables_meet_1e_3_on_box_scenes():
                         (meshgen.l_prism(), "inside")):
         sc = scene_of(mesh, fluid, h=H)
         pts = np.vstack([band_points(sc, H, 4000, seed=22), sc.vertex_position])
-        err = np.abs(Boundary(sc).gamma(pts) - reference.gamma(sc, pts, H))
+        err = np.abs(boundary_for(sc).gamma(pts) - reference.gamma(sc, pts, H))
         assert err.max() < 1e-3, (fluid, err.max())
 
 
 def test_table_gradient_consistent_with_gamma_and_reference(l_prism_with_tables):
     sc, tables = l_prism_with_tables
-    b = Boundary(sc, tables)
+    b = boundary_for(sc, tables)
     pts = band_points(sc, H, 500, seed=23, fluid_only=True)
     g = b.gamma_gradient(pts)
     eps = 1e-5 * H
@@ -255,11 +258,9 @@ def test_table_gradient_consistent_with_gamma_and_reference(l_prism_with_tables)
 
 
 def test_kernel_or_h_mismatch_is_refused():
-    from sphprep import default_tables
-
     sc = scene_of(meshgen.box(), "inside", h=H)
     with pytest.raises(SphprepError, match="h"):
-        Boundary(sc, default_tables("poly6", h=2 * H))
+        boundary_for(sc, default_tables("poly6", h=2 * H))
 
 
 def test_generic_tables_warn_about_vertices_they_cannot_correct():
@@ -267,9 +268,9 @@ def test_generic_tables_warn_about_vertices_they_cannot_correct():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        Boundary(scene_of(meshgen.box(), "inside", h=H))  # all corners orthogonal: no warning
+        boundary_for(scene_of(meshgen.box(), "inside", h=H))  # all corners orthogonal: no warning
     with pytest.warns(UserWarning, match="5 of 5 shared vertices"):
-        b = Boundary(scene_of(meshgen.pyramid(), "outside", h=H), exact_cones=False)
+        b = boundary_for(scene_of(meshgen.pyramid(), "outside", h=H), exact_cones=False)
     assert b.uncovered_vertices == 5
 
 
@@ -281,7 +282,7 @@ def test_generic_tables_with_exact_cones_are_accurate_at_non_orthogonal_vertices
     sc = scene_of(meshgen.pyramid(), "outside", h=H)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        b = Boundary(sc)
+        b = boundary_for(sc)
     assert b.exact_cone_vertices == 5 and b.uncovered_vertices == 0
     pts = np.vstack([band_points(sc, H, 3000, seed=31), sc.vertex_position])
     err = np.abs(b.gamma(pts) - reference.gamma(sc, pts, H))
@@ -289,9 +290,7 @@ def test_generic_tables_with_exact_cones_are_accurate_at_non_orthogonal_vertices
 
 
 def test_kernel_mismatch_between_request_and_tables_is_refused():
-    from sphprep import default_tables
-
     sc = scene_of(meshgen.box(), "inside", h=H)
     with pytest.raises(SphprepError, match="cubic"):
-        Boundary(sc, default_tables("poly6", h=H), kernel="cubic")
-    assert Boundary(sc, default_tables("cubic", h=H), kernel="cubic").kernel == "cubic"
+        boundary_for(sc, default_tables("poly6", h=H), kernel="cubic")
+    assert boundary_for(sc, default_tables("cubic", h=H), kernel="cubic").kernel == "cubic"

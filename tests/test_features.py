@@ -1,4 +1,4 @@
-"""Facets, shared edges, shared vertices and the support-radius warnings (sphprep.features).
+"""Facets, shared edges, shared vertices and the support-radius warnings (sphprep.prep.features).
 
 Truth: closed forms for generated solids (box, L-prism, triangular prism,
 pyramid, icosphere) and independent geometric checks of every convention
@@ -11,7 +11,7 @@ import pytest
 
 import meshgen
 from sphprep import prepare_mesh
-from sphprep.features import close_edges, segment_distance
+from sphprep.prep.features import close_edges, segment_segment_distance
 
 
 def deg(x):
@@ -385,7 +385,7 @@ def test_segment_distance_against_bounded_least_squares():
     side = np.cross(p1[100:120] - p0[100:120], rng.normal(size=(20, 3)))
     side *= 0.1 / np.linalg.norm(side, axis=1)[:, None]
     q0[100:120], q1[100:120] = p0[100:120] + side, p1[100:120] + side  # parallel, 0.1 apart
-    d = segment_distance(p0, p1, q0, q1)
+    d = segment_segment_distance(p0, p1, q0, q1)
     # independent: min over s, t in [0, 1] of |p0 + s (p1 - p0) - q0 - t (q1 - q0)|, a bounded
     # linear least-squares problem solved by scipy
     truth = np.array([np.sqrt(2 * lsq_linear(np.column_stack([p1[k] - p0[k], q0[k] - q1[k]]), q0[k] - p0[k],
@@ -403,7 +403,7 @@ def test_close_edges_counts_pairs_exactly_and_bounds_when_over_budget():
     i, j = np.triu_indices(s.n_edges, 1)
     ev = s.edge_vertices
     common = (ev[i][:, :1] == ev[j]).any(axis=1) | (ev[i][:, 1:] == ev[j]).any(axis=1)
-    d = segment_distance(s.edge_points[i, 0], s.edge_points[i, 1], s.edge_points[j, 0], s.edge_points[j, 1])
+    d = segment_segment_distance(s.edge_points[i, 0], s.edge_points[i, 1], s.edge_points[j, 0], s.edge_points[j, 1])
     truth = (d < h) & ~common
     assert exact and count == truth.sum() and closest == pytest.approx(d[~common].min(), abs=1e-15)
     low, exact2, closest2, _ = close_edges(s.edge_points, s.edge_vertices, h, budget=10)

@@ -1,6 +1,6 @@
 """Exact blocks S1 / S2 / ExactBlocks against independent truth.
 
-References used here, none of which shares code with sphprep.integrals:
+References used here, none of which shares code with sphprep.exact.integrals:
 - Monte Carlo of the kernel's own distribution (S1), stated sample count and tolerance;
 - nested quadrature of K1 (S1, dS1);
 - S2 in the cross-section by polar integration about the *apex* (wedge = angles (0, beta)):
@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 from scipy.integrate import IntegrationWarning, quad
 
-from sphprep import integrals, kernels
+from sphprep.exact import integrals, kernels
 from sphprep.errors import SphprepError
-from sphprep.integrals import S1, S2, ExactBlocks, S2_and_grad, S2_grad, dS1
+from sphprep.exact.integrals import S1, S2, ExactBlocks, S2_and_grad, S2_grad, dS1
 
 NAMES = ["poly6", "cubic", "wendland"]
 _XG80, _WG80 = np.polynomial.legendre.leggauss(80)
@@ -479,7 +479,8 @@ def test_exact_blocks_cone_passes_the_vertex_shape(monkeypatch):
     def fake_grad(points, apex, rays, normals, kernel, h):
         return np.zeros((len(points), 3))
 
-    monkeypatch.setattr(integrals, "_cone_api", lambda: (fake_value, fake_grad))
+    monkeypatch.setattr(integrals, "cone_solid", fake_value)
+    monkeypatch.setattr(integrals, "cone_solid_grad", fake_grad)
     blocks = ExactBlocks(sc, "poly6", h=2.0)
     pts = np.array([[0.1, 0.2, 0.3], [-0.1, 0.0, 0.5]])
     value, grad = blocks.cone([0, 0], pts)

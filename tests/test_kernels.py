@@ -1,4 +1,4 @@
-"""Kernels against independent truth: DESIGN §1 formulas re-typed here, scipy quadrature, finite differences."""
+"""Kernels against independent truth: docs/method.md §1 formulas re-typed here, scipy quadrature, finite differences."""
 from __future__ import annotations
 
 import warnings
@@ -7,19 +7,19 @@ import numpy as np
 import pytest
 from scipy.integrate import IntegrationWarning, quad
 
-from sphprep import kernels
+from sphprep.exact import kernels
 from sphprep.errors import SphprepError
 
 NAMES = ["poly6", "cubic", "wendland"]
 
-# ---- DESIGN §1, typed independently of sphprep.kernels; w(r, 1 - r) with 1 - r passed exactly ----
+# ---- docs/method.md §1, typed independently of sphprep.exact.kernels; w(r, 1 - r) with 1 - r passed exactly ----
 _C6 = 315.0 / (64.0 * np.pi)
 _KC = 8.0 / np.pi
 _CW = 21.0 / (2.0 * np.pi)
 
 
 def design_w(name: str, r: float, one_minus_r: float | None = None) -> float:
-    """W(r, h=1) as DESIGN §1 writes it; ``one_minus_r`` (exact 1 - r) keeps relative accuracy at r -> 1."""
+    """W(r, h=1) as docs/method.md §1 writes it; ``one_minus_r`` (exact 1 - r) keeps relative accuracy at r -> 1."""
     om = 1.0 - r if one_minus_r is None else one_minus_r
     if r >= 1.0:
         return 0.0

@@ -1,14 +1,18 @@
-"""Runtime interpolation (sphprep.lookup) against independent truth: scipy, polynomials, geometry, exact cones."""
+"""Runtime interpolation (sphprep.runtime.lookup) against independent truth: scipy, polynomials, geometry, exact cones.
+
+Tables store cubic B-spline coefficients (schema 2): the runtime's GridStack evaluates them as they are,
+the baker's prefilter (sphprep.bake.spline) makes them from node values."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from sphprep import bake
-from sphprep.cone import cone_solid
-from sphprep.lookup import (EdgeLookup, GridStack, OctantLookup, PlaneLookup, bspline_prefilter,
-                            orthogonal_octants, wedge_coords, wedge_distances)
+from sphprep.bake import tables as bake
+from sphprep.bake.spline import bspline_prefilter
+from sphprep.exact.cone import cone_solid
+from sphprep.geometry import sector_angles, wedge_coords, wedge_distances
+from sphprep.runtime.lookup import EdgeLookup, GridStack, OctantLookup, PlaneLookup, orthogonal_octants
 
 RNG = np.random.default_rng(20240601)
 
@@ -30,14 +34,15 @@ def test_prefilter_without_padding_is_scipy_mirror_filter():
 
 
 @pytest.mark.parametrize("ndim", [1, 2, 3])
-@pytest.mark.parametrize("interpolation,order", [("cubic", 3), ("linear", 1)])
-def test_gridstack_matches_scipy_and_finite_differences(ndim, interpolation, order):
+def test_gridstack_matches_scipy_and_finite_differences(ndim):
+    order = 3
     rng = np.random.default_rng(ndim * 10 + order)
     shape = (2,) + tuple(int(n) for n in rng.integers(8, 13, ndim))
     values = rng.random(shape)
     lo = rng.normal(size=(2, ndim))
     step = 0.1 + rng.random((2, ndim))
-    grid = GridStack(values, lo, step, interpolation)
+    coefs = np.stack([bspline_prefilter(values[k], tuple(range(ndim))) for k in range(2)])
+    grid = GridStack(coefs, lo, step)
     n = 3000
     which = rng.integers(0, 2, n)
     idx = np.stack([rng.uniform(1, s - 2.001, n) for s in shape[1:]], axis=1)
@@ -45,12 +50,11 @@ def test_gridstack_matches_scipy_and_finite_differences(ndim, interpolation, ord
     value, grad = grid(x, which)
     ref = np.empty(n)
     for k in range(2):
-        coef = bspline_prefilter(values[k], tuple(range(ndim))) if order == 3 else values[k]
         m = which == k
-        ref[m] = ndimage.map_coordinates(coef, idx[m].T, order=order, prefilter=False)
+        ref[m] = ndimage.map_coordinates(coefs[k], idx[m].T, order=order, prefilter=False)
     assert np.max(np.abs(value - ref)) < 1e-12
     eps = 1e-6
-    # away from cell faces (linear gradients jump there) central differences are exact to O(eps^2)
+    # away from cell faces central differences are exact to O(eps^2)
     t = idx - np.floor(idx)
     inner = np.all((t > 1e-3) & (t < 1 - 1e-3), axis=1)
     for m in range(ndim):
@@ -69,7 +73,7 @@ def test_cubic_reproduces_cubic_polynomials_up_to_the_domain_edge():
     axes = [lo[m] + step[m] * np.arange(n[m]) for m in range(3)]
     X, Y, Z = np.meshgrid(*axes, indexing="ij")
     f = lambda x, y, z: 0.3 * x**3 - x * y * z + 2 * y**2 * z - z**3 + 0.5  # noqa: E731
-    grid = GridStack(f(X, Y, Z)[None], lo, step, "cubic")
+    grid = GridStack(bspline_prefilter(f(X, Y, Z), (0, 1, 2))[None], lo, step)
     pts = np.stack([RNG.uniform(a[1], a[-2], 4000) for a in axes], axis=1)
     v, g = grid(pts)
     x, y, z = pts.T
@@ -82,7 +86,7 @@ def test_plane_hermite_is_exact_for_cubics_and_clamps_outside():
     u = np.linspace(-1, 1, 17)
     f = lambda x: 0.5 - 0.6 * x + 0.1 * x**3  # noqa: E731  (decreasing on [-1, 1])
     df = lambda x: -0.6 + 0.3 * x**2  # noqa: E731
-    plane = PlaneLookup(f(u), df(u), -1.0, u[1] - u[0], "cubic")
+    plane = PlaneLookup(f(u), df(u), -1.0, u[1] - u[0])
     xs = RNG.uniform(-1, 1, 2000)
     v, g = plane(xs)
     assert np.max(np.abs(v - f(xs))) < 1e-13
@@ -110,7 +114,7 @@ def test_wedge_coordinates_are_the_cross_section_position():
 def test_edge_lookup_clamps_exactly_to_the_plane_table():
     u = np.linspace(-1, 1, 65)
     s1 = 0.5 * (1 - u)  # any monotone profile: the clamp must return the plane lookup itself
-    plane = PlaneLookup(s1, -0.5 * np.ones_like(u), -1.0, u[1] - u[0], "cubic")
+    plane = PlaneLookup(s1, -0.5 * np.ones_like(u), -1.0, u[1] - u[0])
     grid = GridStack(np.full((1, 9, 9, 6), 0.3), np.array([0, -1.5, -0.5]), np.array([np.pi / 4, 0.375, 0.3]))
     edge = EdgeLookup(grid, plane)
     d2 = np.array([-0.4, 0.2, 0.9])
@@ -128,7 +132,7 @@ def test_orthogonal_octants_agree_with_exact_cones_in_any_orientation():
         for trial in range(3):
             rot = np.eye(3) if trial == 0 else _random_rotation(RNG)
             r, n = rays @ rot.T, normals @ rot.T
-            solid = orthogonal_octants(r, n)
+            solid = orthogonal_octants(r, n, sector_angles(r, n))
             assert solid is not None, name
             # far inside octant s of the normals' frame, |cone| is 0 or 1 exactly
             far = 3.0 * signs @ n
@@ -136,7 +140,7 @@ def test_orthogonal_octants_agree_with_exact_cones_in_any_orientation():
             assert np.array_equal(solid, truth > 0.5), name
     # a non-orthogonal trihedral vertex (a 60 degree prism corner) is not one
     rays, normals = _prism_corner(np.radians(60.0))
-    assert orthogonal_octants(rays, normals) is None
+    assert orthogonal_octants(rays, normals, sector_angles(rays, normals)) is None
 
 
 def _prism_corner(angle):
@@ -153,17 +157,17 @@ def _prism_corner(angle):
 
 @pytest.fixture(scope="module")
 def octant_table():
-    ctx = bake._Context("poly6", "cubic", "float64", 600, np.random.default_rng(3), None)
+    ctx = bake._Context("poly6", "float64", 600, np.random.default_rng(3), None)
     return bake.bake_octant(ctx, 12, 1.0, 1.43)
 
 
 def test_octant_sums_give_every_orthogonal_cone(octant_table):
     e = octant_table
-    lookup = OctantLookup(GridStack(e.values[None], e.grid_lo, e.grid_step, "cubic"))
+    lookup = OctantLookup(GridStack(e.values[None], e.grid_lo, e.grid_step))
     for name, (rays, normals) in bake.ORTHOGONAL_CONES.items():
         rot = _random_rotation(RNG)
         r, n = rays @ rot.T, normals @ rot.T
-        solid = orthogonal_octants(r, n)
+        solid = orthogonal_octants(r, n, sector_angles(r, n))
         x = RNG.uniform(-1.4, 1.4, (1500, 3))
         local = x @ n.T  # signed distances to the three planes
         v, g = lookup(local, np.tile(solid, (len(x), 1)))

@@ -1,4 +1,4 @@
-"""Loading, welding, cleaning, refusals and orientation (sphprep.mesh via prepare_mesh).
+"""Loading, welding, cleaning, refusals and orientation (sphprep.prep.mesh via prepare_mesh).
 
 Truth: generated meshes whose cleaned form is known exactly (tests/meshgen.py),
 and for the real meshes of ../shared/meshes the properties measured in SOURCES.md.
@@ -11,7 +11,8 @@ import trimesh
 
 import meshgen
 from sphprep import SphprepError, prepare_mesh
-from sphprep.mesh import DEFAULT_WELD_TOL_REL, edge_topology, weld_vertices, winding_numbers
+from sphprep.geometry import winding_numbers
+from sphprep.prep.mesh import DEFAULT_WELD_TOL_REL, edge_topology, weld_vertices
 
 
 # --------------------------------------------------------------------------- welding and cleaning

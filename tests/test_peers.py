@@ -1,18 +1,18 @@
-"""The peer boundary methods of sphprep.peers against independent truth.
+"""The peer boundary methods of sphprep.tools.peers against independent truth.
 
 Truth used here: the closed form of a flat wall, gamma = 1 - S1(d) with S1 the kernel's
 one-dimensional tail integral (kernels.K1_tail, checked against the exact reference first), the
-exact reference (sphprep.reference) near corners, and the closed-form distance to a box.
+exact reference (sphprep.exact.reference) near corners, and the closed-form distance to a box.
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from sphprep import peers, scenes
+from sphprep.tools import peers, scenes
 from sphprep.errors import SphprepError
-from sphprep.kernels import get as get_kernel
-from sphprep.reference import Reference
+from sphprep.exact.kernels import get as get_kernel
+from sphprep.exact.reference import Reference
 
 H = 1.0
 KERNEL = "poly6"

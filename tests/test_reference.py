@@ -1,4 +1,4 @@
-"""sphprep.reference (the exact per-triangle reference) against independent truth.
+"""sphprep.exact.reference (the exact per-triangle reference) against independent truth.
 
 Truth used here: closed forms (plane S1 derived below from kernels.F and a quadrature of
 W r; exact symmetric fractions at box faces, edges and corners; solid angles of a
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import meshgen
-from sphprep import kernels, reference
+from sphprep.exact import kernels, reference
 from sphprep.errors import SphprepError
 
 KERNELS = ["poly6", "cubic", "wendland"]

@@ -1,4 +1,4 @@
-"""The scene file: round trip, validation on load, atomic and non-clobbering writes (sphprep.scene)."""
+"""The scene file: round trip, validation on load, atomic and non-clobbering writes (sphprep.prep.scene)."""
 from __future__ import annotations
 
 import json
@@ -9,14 +9,15 @@ import pytest
 
 import meshgen
 from sphprep import SphprepError, load_scene, prepare_mesh
-from sphprep.scene import Scene, scene_fingerprint
+from sphprep.prep.scene import Scene
+from sphprep.scene_file import ARRAY_FIELDS, read_scene, scene_fingerprint
 
 
 def assert_same_scene(a: Scene, b: Scene):
-    for name in Scene.ARRAY_FIELDS:
+    for name in (fd.name for fd in ARRAY_FIELDS):
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y), name
-    for name in ("fluid", "n_bodies", "source_name", "source_sha256", "signed_volume", "h", "tolerances",
+    for name in ("fluid", "n_bodies", "source_name", "source_sha256", "signed_volume", "h", "kernel", "tolerances",
                  "warnings", "stats", "fingerprint"):
         assert getattr(a, name) == getattr(b, name), name
 
@@ -36,12 +37,36 @@ def test_round_trip_restores_an_identical_scene(tmp_path, lscene):
     two = prepare_mesh(meshgen.combine(meshgen.box(), meshgen.box((3, 0, 0), (4, 1, 1))))
     assert_same_scene(two, load_scene(two.save(tmp_path / "two.h5")))
     assert load_scene(tmp_path / "two.h5").h is None
+    # the runtime's reader gives the same arrays without the preparation code
+    plain = read_scene(path)
+    assert type(plain).__name__ == "SceneData" and np.array_equal(plain.vertex_rays, lscene.vertex_rays)
+
+
+def test_scene_file_carries_the_runtime_geometry(lscene):
+    """Schema 2: vertex rays and sector angles per cone entry, pseudo-normals per face edge and vertex."""
+    from sphprep.geometry import sector_angles
+
+    s = lscene
+    n_entries = int(s.vertex_offsets[-1])
+    assert s.vertex_rays.shape == (n_entries, 3) and s.vertex_sector_angle.shape == (n_entries,)
+    assert np.allclose(np.linalg.norm(s.vertex_rays, axis=1), 1.0)
+    for v in range(s.n_shared_vertices):
+        ring = s.vertex_slice(v)
+        normals = s.facet_normal[s.vertex_facets[ring]]
+        assert np.allclose(s.vertex_sector_angle[ring], sector_angles(s.vertex_rays[ring], normals))
+    # an L-prism's angles are all quarter or three-quarter turns
+    assert np.allclose(np.minimum(np.abs(s.vertex_sector_angle - np.pi / 2), np.abs(s.vertex_sector_angle - 1.5 * np.pi)), 0)
+    assert s.edge_pseudonormal.shape == (len(s.faces), 3, 3) and s.vertex_pseudonormal.shape == (len(s.vertices), 3)
+    assert np.allclose(np.linalg.norm(s.edge_pseudonormal, axis=2), 1.0)
+    # on a flat interior edge of a facet the pseudo-normal is the face normal
+    flat = np.einsum("fkc,fc->fk", s.edge_pseudonormal, s.face_normals) > 1 - 1e-12
+    assert flat.any() and s.container  # fluid inside: a container, negative signed volume
 
 
 def test_file_is_readable_with_plain_h5py(tmp_path, lscene):
     path = lscene.save(tmp_path / "l.h5")
     with h5py.File(path, "r") as f:
-        assert f.attrs["sphprep_kind"] == "scene" and f.attrs["schema_version"] == 1
+        assert f.attrs["sphprep_kind"] == "scene" and f.attrs["schema_version"] == 2
         assert f.attrs["fluid"] == "inside" and f.attrs["h"] == 0.4
         assert f["mesh/vertices"].dtype == np.float64 and f["mesh/faces"].dtype == np.int64
         assert f["edges/points"].shape == (18, 2, 3)

@@ -10,10 +10,14 @@ import numpy as np
 import pytest
 
 import meshgen
-from sphprep import SphprepError, bake
-from sphprep.lookup import TableBlocks
-from sphprep.scene import prepare_mesh
-from sphprep.tables import (check_compatible, default_table_path, default_tables, describe, load_tables)
+from sphprep import SphprepError
+from sphprep.bake import tables as bake
+from sphprep.runtime.lookup import TableBlocks
+from sphprep.prep.scene import prepare_mesh
+from sphprep.bake.spline import GridStack
+from sphprep.exact.integrals import S2
+from sphprep.facade import boundary_for, default_table_path, default_tables
+from sphprep.tables_file import check_compatible, describe, load_tables
 
 SMALL = {"edge": (8, 8), "octant": 8, "slice": 8, "vertex": 8, "plane": 64}
 REPO = Path(__file__).resolve().parents[1]
@@ -38,8 +42,7 @@ def test_round_trip_keeps_values_grids_errors_and_maps(tmp_path, generic_small, 
     for tables in (generic_small, box_tables):
         path = tables.save(tmp_path / f"{tables.scope}.h5")
         back = load_tables(path)
-        assert (back.kernel, back.h, back.scope, back.interpolation) == (tables.kernel, tables.h, tables.scope,
-                                                                         tables.interpolation)
+        assert (back.kernel, back.h, back.scope) == (tables.kernel, tables.h, tables.scope)
         assert list(back.entries) == list(tables.entries)
         for name, e in tables.entries.items():
             b = back.entries[name]
@@ -59,7 +62,7 @@ def test_round_trip_keeps_values_grids_errors_and_maps(tmp_path, generic_small, 
 def test_plain_h5py_sees_the_documented_layout(tmp_path, generic_small):
     path = generic_small.save(tmp_path / "g.h5")
     with h5py.File(path, "r") as f:
-        assert f.attrs["sphprep_kind"] == "tables" and int(f.attrs["schema_version"]) == 1
+        assert f.attrs["sphprep_kind"] == "tables" and int(f.attrs["schema_version"]) == 2
         assert f.attrs["kernel"] == "poly6" and float(f.attrs["h"]) == 0.25 and f.attrs["units"] == "h"
         ds = f["edge"]
         n = np.array(ds.shape)
@@ -68,13 +71,15 @@ def test_plain_h5py_sees_the_documented_layout(tmp_path, generic_small):
         assert ds.dtype == np.float32
         # large tables are stored with the built-in shuffle + deflate filters, small ones plainly
         assert ds.compression == ("gzip" if ds.size >= 4096 else None)
-        # node (beta_i, a_j, b_k) of the file is the wedge integral at that point, read with plain h5py
+        # the file stores cubic B-spline coefficients: at node (beta_i, a_j, b_k) the documented tensor
+        # sum (weights 1/6, 4/6, 1/6 at a node) read with plain h5py is the wedge integral there
+        assert ds.attrs["stored"] == "bspline3_coefficients"
         i, j, k = 5, 3, 4
         beta, a, b = ds.attrs["grid_lo"] + ds.attrs["grid_step"] * np.array([i, j, k])
         d1, d2 = np.sin(beta / 2) * a + np.cos(beta / 2) * b, np.sin(beta / 2) * a - np.cos(beta / 2) * b
-        from sphprep.integrals import S2
-
-        assert abs(ds[i, j, k] - S2(beta, d1, d2, "poly6", 1.0)) < 1e-7
+        w = np.array([1.0, 4.0, 1.0]) / 6.0
+        value = np.einsum("i,j,k,ijk->", w, w, w, ds[i - 1:i + 2, j - 1:j + 2, k - 1:k + 2].astype(float))
+        assert abs(value - S2(beta, d1, d2, "poly6", 1.0)) < 2 * ds.attrs["max_error"] + 1e-7
 
 
 def test_non_hdf5_truncated_corrupted_and_wrong_version_files_are_refused(tmp_path, generic_small):
@@ -108,8 +113,9 @@ def test_non_hdf5_truncated_corrupted_and_wrong_version_files_are_refused(tmp_pa
     wrong = tmp_path / "wrong_version.h5"
     shutil.copy(good, wrong)
     with h5py.File(wrong, "r+") as f:
-        f.attrs["schema_version"] = 2
-    with pytest.raises(SphprepError, match="schema version 2"):
+        f.attrs["schema_version"] = 1
+    with pytest.raises(SphprepError, match="schema version 1, this sphprep reads version 2; regenerate it with "
+                                           "`sphprep tables`"):
         load_tables(wrong)
 
     missing = tmp_path / "missing.h5"
@@ -154,10 +160,8 @@ def test_kernel_h_and_scene_mismatches_are_detected_when_combined(box_scene, box
     # a scene without h takes the tables' h
     loose = prepare_mesh(meshgen.box(), fluid="outside")
     TableBlocks(loose, generic_small.with_h(0.1))
-    from sphprep.evaluator import Boundary
-
     with pytest.raises(SphprepError, match="baked for another scene"):
-        Boundary(other, box_tables)
+        boundary_for(other, box_tables)
 
 
 @pytest.mark.parametrize("kernel", ["poly6", "cubic", "wendland"])
@@ -180,17 +184,19 @@ def test_shipped_defaults_match_what_the_baker_produces_now(kernel):
     rng = np.random.default_rng(7)
     for e, exact in ((edge, lambda p: bake.exact_edge(kernel, p[:, 0], p[:, 1], p[:, 2])),
                      (octant, lambda p: bake.exact_octant(kernel, p))):
-        idx = np.stack([rng.integers(0, n, 40) for n in e.shape], axis=1)
+        # the stored B-spline coefficients interpolate the exact node values (domain nodes; ghosts beyond)
+        idx = np.stack([rng.integers(bake.GHOST, n - bake.GHOST, 40) for n in e.shape], axis=1)
         coords = e.grid_lo + idx * e.grid_step
-        stored = e.values[tuple(idx.T)]
-        # float32 storage rounds by at most 2^-24 relative
-        assert np.max(np.abs(stored - exact(coords))) < 1.2e-7, e.name
+        assert e.stored == "bspline3_coefficients"
+        interpolated, _ = GridStack(e.values[None], e.grid_lo, e.grid_step)(coords)
+        # float32 coefficients round by at most 2^-24 relative each
+        assert np.max(np.abs(interpolated - exact(coords))) < 5e-7, e.name
     u = plane.grid_lo[0] + plane.grid_step[0] * np.arange(plane.shape[0])
     s1, ds1 = bake.exact_plane(kernel, u)
     assert np.max(np.abs(plane.values - s1)) < 1.2e-7
-    # the recorded errors are what the README and report quote: cubic better than 2e-6 everywhere
+    # the recorded errors are what the README and report quote: better than 2e-6 everywhere
     for e in (plane, edge, octant):
-        assert e.attrs["max_error_cubic"] < 2e-6 and e.attrs["max_error_linear"] > e.attrs["max_error_cubic"]
+        assert e.max_error < 2e-6 and not any(k.endswith("_linear") for k in e.attrs)
     assert octant.attrs["support_corner"] == pytest.approx(1.01)
     assert 1.4142 <= octant.attrs["support_saddle"] <= 1.45
 
@@ -200,7 +206,6 @@ def test_default_tables_sets_h_and_finds_files(tmp_path, monkeypatch):
         pytest.skip("shipped tables are not in this checkout")
     t = default_tables("poly6", h=0.02)
     assert t.h == 0.02 and t.kernel == "poly6"
-    assert default_tables("poly6", h=3.0, interpolation="linear").interpolation == "linear"
     with pytest.raises(SphprepError, match="pass h="):
         default_tables("poly6")
     with pytest.raises(SphprepError, match="unknown kernel"):

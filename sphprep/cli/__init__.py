@@ -10,8 +10,8 @@ import sys
 
 import click
 
-from .._version import __version__
-from ..errors import SphprepError
+from sphprep._version import __version__
+from sphprep.errors import SphprepError
 
 #: subcommand name -> module (inside sphprep.cli) defining a click command called ``command``
 SUBCOMMANDS = {
@@ -34,7 +34,7 @@ class SphprepGroup(click.Group):
     """Loads subcommands lazily (fast start-up) and converts refusals into one-line errors."""
 
     def list_commands(self, ctx):
-        return [name for name, mod in SUBCOMMANDS.items() if self._load(name) is not None]
+        return list(SUBCOMMANDS)
 
     def get_command(self, ctx, name):
         return self._load(name)
@@ -44,13 +44,7 @@ class SphprepGroup(click.Group):
         mod = SUBCOMMANDS.get(name)
         if mod is None:
             return None
-        try:
-            module = importlib.import_module(f"{__name__}.{mod}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"{__name__}.{mod}":
-                return None  # not built yet
-            raise
-        return module.command
+        return importlib.import_module(f"{__name__}.{mod}").command
 
     def invoke(self, ctx):
         try:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import click
 
-from ..errors import SphprepError
+from sphprep.errors import SphprepError
+from sphprep.tools import bench, scenes
 
 
 @click.command("bench")
@@ -37,8 +38,6 @@ def command(meshes, scene_names, h, kernel, particles, fluid, out_dir, plot_path
     boundary particles (lattice and Akinci) and grid maps: max / p99 / RMS error against the exact
     reference, time per million particles, set-up time, memory and the continuity figure, for
     every scene x method x setting (docs/bench.md).  Progress and notes go to stderr."""
-    from .. import bench, scenes
-
     if particles is not None and particles < 1:
         raise SphprepError(f"--particles must be positive, got {particles}")
     if repeats is not None and repeats < 1:

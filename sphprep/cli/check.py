@@ -1,4 +1,4 @@
-"""``sphprep check``: the stress suite (sphprep.check) and, with --solver, the stiff hydrostatic tank."""
+"""``sphprep check``: the stress suite (sphprep.tools.check) and, with --solver, the stiff hydrostatic tank."""
 from __future__ import annotations
 
 import json
@@ -7,22 +7,9 @@ from pathlib import Path
 
 import click
 
-from ..errors import SphprepError
-
-
-def _tank_module():
-    """The hydrostatic tank example (examples/hydrostatic_tank.py of the source checkout)."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[2] / "examples" / "hydrostatic_tank.py"
-    if not path.is_file():
-        raise SphprepError(f"the hydrostatic tank example {path} is not here (it ships with the source "
-                           "checkout); run it from a checkout: python examples/hydrostatic_tank.py")
-    spec = importlib.util.spec_from_file_location("sphprep_hydrostatic_tank", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+from sphprep.errors import SphprepError
+from sphprep.tools import check
+from sphprep.tools import hydrostatic_tank
 
 
 @click.command("check")
@@ -40,7 +27,7 @@ def _tank_module():
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Also write check.txt and check.json (rows with details) here; with --solver the tank's "
                    "report and plots too.")
-@click.option("--solver", is_flag=True, help="Also run the stiff hydrostatic tank (examples/hydrostatic_tank.py).")
+@click.option("--solver", is_flag=True, help="Also run the stiff hydrostatic tank (sphprep.tools.hydrostatic_tank).")
 @click.option("--no-suite", is_flag=True, help="Skip the stress suite (with --solver: only the tank).")
 def command(h, kernel, scope, patterns, quick, list_only, as_json, out_dir, solver, no_suite):
     """Stress suite: corner cases evaluated with scene and generic tables against the exact reference.
@@ -49,8 +36,6 @@ def command(h, kernel, scope, patterns, quick, list_only, as_json, out_dir, solv
     (largest change of gamma over one path step) and whether the gradient matches finite
     differences. Exit code 1 when any row fails.
     """
-    from .. import check
-
     if quick and patterns:
         raise SphprepError("give either --quick or --case, not both")
     pats = list(check.QUICK_CASES) if quick else (list(patterns) or None)
@@ -77,7 +62,7 @@ def command(h, kernel, scope, patterns, quick, list_only, as_json, out_dir, solv
                                                        indent=1, default=str))
         ok = all(r.passed for r in rows)
     if solver:
-        tank = _tank_module()
+        tank = hydrostatic_tank
         report = tank.run_all(out_dir=out, echo=(lambda s: click.echo(s, err=as_json)))
         ok = ok and report["passed"]
     if not ok:

@@ -4,13 +4,19 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from pathlib import Path
 
 import click
+import h5py
 import numpy as np
 
-from ..errors import SphprepError
-from ..h5io import check_writable
+from sphprep.errors import SphprepError
+from sphprep.exact import reference
+from sphprep.facade import boundary_for
+from sphprep.h5io import check_writable
+from sphprep.prep.scene import load_scene
+from sphprep.tables_file import load_tables
 
 
 def read_particles(path: str, dataset: str | None) -> np.ndarray:
@@ -27,8 +33,6 @@ def read_particles(path: str, dataset: str | None) -> np.ndarray:
             delim = "," if "," in text.split("\n", 1)[0] else None
             x = np.loadtxt(p, delimiter=delim, ndmin=2, comments="#")
         elif suffix in (".h5", ".hdf5"):
-            import h5py
-
             if not h5py.is_hdf5(p):
                 raise SphprepError(f"{p} is not an HDF5 file")
             with h5py.File(p, "r") as f:
@@ -63,8 +67,6 @@ def write_result(path: Path, gamma: np.ndarray, gradient: np.ndarray | None, for
             header = "gamma" if gradient is None else "gamma,dgamma_dx,dgamma_dy,dgamma_dz"
             np.savetxt(tmp, table.reshape(len(gamma), -1), delimiter=",", header=header, comments="", fmt="%.17g")
         else:
-            import h5py
-
             with h5py.File(tmp, "w") as f:
                 f["gamma"] = gamma
                 if gradient is not None:
@@ -92,20 +94,14 @@ def write_result(path: Path, gamma: np.ndarray, gradient: np.ndarray | None, for
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 def command(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force):
     """Evaluate gamma (fluid fraction of each particle's kernel support) with Algorithm 1."""
-    from ..evaluator import Boundary
-    from ..scene import load_scene
-    from ..tables import load_tables
-
     if output:
         check_writable(output, force)
     scene = load_scene(scene_file)
     tables = load_tables(tables_file) if tables_file else None
     x = read_particles(particles, dataset)
-    import warnings
-
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        boundary = Boundary(scene, tables, h=h, kernel=kernel)
+        boundary = boundary_for(scene, tables, h=h, kernel=kernel)
     for w in caught:
         click.echo(f"sphprep: warning: {w.message}", err=True)
     t0 = time.perf_counter()
@@ -125,8 +121,6 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
         "vertices_without_residual": boundary.uncovered_vertices,
     }
     if compare:
-        from .. import reference
-
         t1 = time.perf_counter()
         exact = reference.gamma(scene, x, boundary.h, boundary.kernel)
         err = np.abs(result.gamma - exact)

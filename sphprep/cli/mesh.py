@@ -6,7 +6,8 @@ from pathlib import Path
 
 import click
 
-from ..h5io import check_writable
+from sphprep.h5io import check_writable
+from sphprep.prep.scene import prepare_mesh
 
 
 @click.command("mesh")
@@ -31,8 +32,6 @@ def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, as_
     Refuses (exit 2) empty meshes, NaN coordinates, non-manifold edges or vertices,
     non-orientable and open surfaces (unless --allow-open) and unreadable files.
     """
-    from ..scene import prepare_mesh
-
     out = Path(output) if output else Path.cwd() / (Path(mesh_file).stem + ".scene.h5")
     if out.parent.exists():  # (a missing folder is created below, after the work succeeded)
         check_writable(out, force)  # refuse an existing file before doing any work

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import click
 
-from ..errors import SphprepError
+from sphprep.errors import SphprepError
+from sphprep.bake import DEFAULT_VALIDATION, bake_tables
+from sphprep.h5io import check_writable
 
 
 class ProgressBar:
@@ -65,7 +67,6 @@ def report(tables, output: Path | None, seconds: float) -> dict:
         "kernel": tables.kernel,
         "h": float(tables.h),
         "scope": tables.scope,
-        "interpolation": tables.interpolation,
         "storage": tables.storage_dtype,
         "tol": tables.tol,
         "tables": rows,
@@ -97,10 +98,8 @@ def report(tables, output: Path | None, seconds: float) -> dict:
               "with --scene also leave out vertex shapes whose residual stays below TOL.")
 @click.option("--resolution", multiple=True, metavar="SPEC",
               help="Grid intervals: N (all) or key=N, keys plane, edge (NBETAxNAB), octant, slice, vertex; repeatable.")
-@click.option("--interp", "interpolation", type=click.Choice(["linear", "cubic"]), default="cubic",
-              show_default=True, help="Interpolation recorded as the default (errors are measured for both).")
 @click.option("--storage", type=click.Choice(["float64", "float32"]), default="float64", show_default=True,
-              help="On-disk dtype; validation sees the stored precision.")
+              help="On-disk dtype of the B-spline coefficients; validation sees the stored precision.")
 @click.option("--validation", type=int, default=None, help="Random off-grid validation points per table.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the validation points.")
 @click.option("--beta-tol", type=float, default=1e-9, show_default=True,
@@ -113,7 +112,7 @@ def report(tables, output: Path | None, seconds: float) -> dict:
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def command(h, kernel, scene_path, tol, resolution, interpolation, storage, validation, seed, beta_tol, shape_tol,
+def command(h, kernel, scene_path, tol, resolution, storage, validation, seed, beta_tol, shape_tol,
             output, as_json, force, quiet):
     """Bake the plane, edge and vertex tables into HDF5 and report their measured errors.
 
@@ -122,9 +121,6 @@ def command(h, kernel, scene_path, tol, resolution, interpolation, storage, vali
     one exact edge slice per distinct beta and one |cone| table per distinct vertex
     shape, nothing the scene does not use.
     """
-    from ..bake import DEFAULT_VALIDATION, bake_tables
-    from ..h5io import check_writable
-
     if output is None:
         output = Path(f"{scene_path.stem}-tables.h5") if scene_path is not None else Path(f"tables-{kernel}.h5")
     check_writable(output, force)  # refuse before a long bake
@@ -134,7 +130,7 @@ def command(h, kernel, scene_path, tol, resolution, interpolation, storage, vali
     t0 = time.perf_counter()
     try:
         tables = bake_tables(h, kernel=kernel, scene=scene_path, tol=tol, resolution=list(resolution) or None,
-                             interpolation=interpolation, storage=storage,
+                             storage=storage,
                              validation=DEFAULT_VALIDATION if validation is None else validation, seed=seed,
                              beta_tol=beta_tol, shape_tol=shape_tol, progress=bar)
     finally:

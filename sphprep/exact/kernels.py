@@ -1,7 +1,7 @@
 """SPH smoothing kernels with support radius h, and their closed-form line, plane and radial integrals.
 
 All kernels are radially symmetric, vanish for r >= h, and integrate to 1 over
-the ball of radius h (DESIGN §1).  Every function takes arrays and an ``h``
+the ball of radius h (docs/method.md §1).  Every function takes arrays and an ``h``
 (default 1, so results are in units of h) and returns float64 arrays.
 
 - ``W(r, h)``: the kernel; ``dW(r, h)``: dW/dr.
@@ -35,7 +35,7 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import SphprepError
+from sphprep.errors import SphprepError
 
 ArrayLike = "np.ndarray | float"
 

@@ -1,8 +1,8 @@
 """Exact per-triangle reference for the solid fraction gamma' = |solid|, gamma = 1 - gamma' and grad gamma.
 
-This module owns the semi-analytic "exact reference" of DESIGN §6 for a closed,
+This module owns the semi-analytic "exact reference" of docs/method.md §6 for a closed,
 consistently oriented triangle mesh (face normals out of the solid, into the
-fluid), and the per-triangle integration engine that :mod:`sphprep.cone` reuses.
+fluid), and the per-triangle integration engine that :mod:`sphprep.exact.cone` reuses.
 
 Method.  With F(r) = ∫_0^r W s^2 ds (F = F(h) = 1/(4π) beyond h), the field
 Phi'(y) = (F(r) - F(h)) (y - x)/r^3, r = |y - x|, has div Phi' = W - delta_x and
@@ -26,7 +26,7 @@ I_m = ∫ r^m dphi obeys I_m = J_{m-2} + d^2 I_{m-2} with J_k = l ∫ r^k dt
 F(h) (solid-angle) part enters only as
 Psi = atan(t/l) - atan(|d| t/(l r)) = atan(t l (l^2+t^2) / ((r+|d|)(l^2 r + |d| t^2))),
 a form without cancellation, computed from the same distances as the rest, so
-the two large terms cancel exactly near edges (DESIGN §6 pitfall).  The result
+the two large terms cancel exactly near edges (docs/method.md §6 pitfall).  The result
 is exact up to rounding (measured 1e-14, tests/test_reference.py); there is
 no quadrature.  The gradient grad gamma = ∮ W n dA over surface ∩ ball uses the
 same machinery with ∫ W r dr in place of ∫ (F - F(h))/r^2 dr.
@@ -72,8 +72,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .errors import SphprepError
-from .kernels import Kernel
+from sphprep.errors import SphprepError, check_h
+from sphprep.exact.kernels import Kernel
+from sphprep.geometry import angle_weighted_normals, directed_edge_twins, edge_pseudonormals
 
 __all__ = ["Reference", "gamma", "gamma_solid", "gamma_gradient", "mesh_arrays"]
 
@@ -155,7 +156,7 @@ _RADIAL_CACHE: dict[str, Radial] = {}
 
 
 def radial_for(kernel: str | Kernel) -> Radial:
-    """The :class:`Radial` of a kernel given by name or as a :class:`~sphprep.kernels.Kernel`."""
+    """The :class:`Radial` of a kernel given by name or as a :class:`~sphprep.exact.kernels.Kernel`."""
     name = (kernel.name if isinstance(kernel, Kernel) else str(kernel)).lower()
     if name in _RADIAL_CACHE:
         return _RADIAL_CACHE[name]
@@ -422,13 +423,6 @@ def _points(points) -> tuple[np.ndarray, tuple]:
     return p, shape
 
 
-def _check_h(h) -> float:
-    h = float(h)
-    if not np.isfinite(h) or h <= 0.0:
-        raise SphprepError(f"h must be a positive finite support radius, got {h}")
-    return h
-
-
 #: target number of (point, triangle) pairs per vectorised chunk (bounds temporary memory)
 PAIR_CHUNK = 20000
 #: relative size of the "on the surface" band (units of h) and of the two-sided step
@@ -475,7 +469,7 @@ class Reference:
 
     def __init__(self, vertices, faces, h: float, kernel: str | Kernel = "poly6"):
         V, Fc = mesh_arrays((vertices, faces))
-        self.h = _check_h(h)
+        self.h = check_h(h)
         self.rad = radial_for(kernel)
         self.kernel = self.rad.name
         self.origin = 0.5 * (V.min(axis=0) + V.max(axis=0))
@@ -506,34 +500,21 @@ class Reference:
     def _topology(self):
         """Closedness/orientation check, edge pseudo-normals and per-fan vertex pseudo-normals."""
         Fc, nV, nF = self.faces, len(self.V), len(self.faces)
-        src = Fc.reshape(-1)
-        dst = np.roll(Fc, -1, axis=1).reshape(-1)
-        key = src * nV + dst
-        order = np.argsort(key, kind="stable")
-        sk = key[order]
-        dup = int(np.count_nonzero(sk[1:] == sk[:-1]))
+        twin, dup = directed_edge_twins(Fc, nV)
         if dup:
             raise SphprepError(f"mesh has {dup} edges used twice in the same direction (inconsistent winding or "
                                "non-manifold edges); the exact reference needs a closed, consistently oriented, "
                                "edge-manifold mesh (see sphprep.prepare_mesh)")
-        rkey = dst * nV + src
-        pos = np.minimum(np.searchsorted(sk, rkey), len(sk) - 1)
-        found = sk[pos] == rkey
-        if not np.all(found):
-            raise SphprepError(f"mesh is not closed: {int(np.count_nonzero(~found))} boundary edges; "
+        if np.any(twin < 0):
+            raise SphprepError(f"mesh is not closed: {int(np.count_nonzero(twin < 0))} boundary edges; "
                                "the exact reference needs a closed mesh")
-        opp = order[pos]  # directed-edge index 3g + j of the reverse of each directed edge
-        self.edge_pn = self.n[:, None, :] + self.n[opp // 3].reshape(nF, 3, 3)
-        # corners (f, i) around one vertex, linked through the reverse of their outgoing edge
-        nxt = 3 * (opp // 3) + (opp % 3 + 1) % 3
+        self.edge_pn = edge_pseudonormals(self.n, twin)
+        # corners (f, i) around one vertex, linked through the reverse of their outgoing edge;
+        # one angle-weighted pseudo-normal per fan (a vertex where two sheets touch has two)
+        nxt = 3 * (twin // 3) + (twin % 3 + 1) % 3
         g = coo_matrix((np.ones(3 * nF), (np.arange(3 * nF), nxt)), shape=(3 * nF, 3 * nF))
-        _, fan = connected_components(g, directed=False)
-        a = self.V[Fc]
-        e_out = np.roll(a, -1, axis=1) - a
-        e_in = np.roll(a, 1, axis=1) - a
-        ang = np.arctan2(np.linalg.norm(np.cross(e_out, e_in), axis=2), np.einsum("fik,fik->fi", e_out, e_in))
-        contrib = (ang[:, :, None] * self.n[:, None, :]).reshape(-1, 3)
-        fan_pn = np.stack([np.bincount(fan, contrib[:, k]) for k in range(3)], axis=1)
+        n_fans, fan = connected_components(g, directed=False)
+        fan_pn = angle_weighted_normals(self.V, Fc, self.n, groups=fan, n_groups=n_fans)
         self.corner_pn = fan_pn[fan].reshape(nF, 3, 3)
 
     def _index(self, a):
@@ -733,7 +714,7 @@ def _reference_for(scene_or_mesh, h, kernel) -> Reference:
     if isinstance(scene_or_mesh, Reference):
         return scene_or_mesh
     V, Fc = mesh_arrays(scene_or_mesh)
-    h = _check_h(h)
+    h = check_h(h)
     name = radial_for(kernel).name
     digest = hashlib.sha1(np.ascontiguousarray(V).tobytes() + np.ascontiguousarray(Fc).tobytes()).hexdigest()
     key = (digest, V.shape, Fc.shape, h, name)

@@ -1,10 +1,10 @@
 """Exact integral blocks of the boundary model: S1 (one plane), S2 (a wedge), the vertex cone, ExactBlocks.
 
-Definitions and sign conventions are DESIGN §2-§3 and docs/architecture.md:
+Definitions and sign conventions are docs/method.md §2-§3 and docs/architecture.md:
 ``S1(d) = |B|`` for the back half-space of one plane at signed distance d (d > 0
 on the fluid side), ``S2(beta, d1, d2) = |B_1 ∩ B_2|`` for the wedge of opening
 angle beta bounded by two planes through a common edge line.  All take the
-kernel (name or :class:`~sphprep.kernels.Kernel`) and the support radius h,
+kernel (name or :class:`~sphprep.exact.kernels.Kernel`) and the support radius h,
 broadcast over arrays and return float64.
 
 How S2 is computed (exact up to a Gauss-Legendre rule that is converged to
@@ -45,8 +45,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import SphprepError
-from .kernels import Kernel, get
+from sphprep.errors import SphprepError, check_h
+from sphprep.exact.cone import cone_solid, cone_solid_grad
+from sphprep.exact.kernels import Kernel, get
+from sphprep.geometry import cone_problem, vertex_rays
 
 __all__ = ["S1", "dS1", "S2", "S2_grad", "S2_and_grad", "cone_solid", "cone_solid_grad", "ExactBlocks"]
 
@@ -80,14 +82,7 @@ _Y_END, _W_END = _gl01(N_END)
 
 
 def _kernel_and_h(kernel, h) -> tuple[Kernel, float]:
-    kern = get(kernel)
-    try:
-        h = float(h)
-    except (TypeError, ValueError):
-        raise SphprepError(f"support radius h must be a positive number; got {h!r}") from None
-    if not (np.isfinite(h) and h > 0.0):
-        raise SphprepError(f"support radius h must be a positive finite number; got {h!r}")
-    return kern, h
+    return get(kernel), check_h(h)
 
 
 def _distances(d, h, what="d"):
@@ -245,7 +240,7 @@ def _wedge_general(kern: Kernel, b, q1, q2, want_value: bool, want_grad: bool):
 
 
 def _wedge(kern: Kernel, beta, q1, q2, want_value: bool, want_grad: bool):
-    """Dispatch the clamped cases of DESIGN §3 and run the general case in chunks (units of h)."""
+    """Dispatch the clamped cases of docs/method.md §3 and run the general case in chunks (units of h)."""
     beta, q1, q2 = np.broadcast_arrays(
         np.asarray(beta, dtype=np.float64), np.asarray(q1, dtype=np.float64), np.asarray(q2, dtype=np.float64)
     )
@@ -325,40 +320,18 @@ def S2_and_grad(beta, d1, d2, kernel: str | Kernel = "poly6", h: float = 1.0):
     return value, g1 / h, g2 / h
 
 
-# ---------------------------------------------------------------------------------------
-# the vertex cone (implemented in sphprep.cone; re-exported here, imported on first use)
-# ---------------------------------------------------------------------------------------
-def _cone_api():
-    """(cone_solid, cone_solid_grad) from sphprep.cone, imported lazily (it may land later)."""
-    try:
-        from . import cone
-    except ImportError as exc:  # pragma: no cover - only until sphprep/cone.py exists
-        raise SphprepError(f"the vertex cone integral needs sphprep.cone, which failed to import: {exc}") from None
-    return cone.cone_solid, cone.cone_solid_grad
-
-
-def cone_solid(points, apex, rays, normals, kernel: str | Kernel = "poly6", h: float = 1.0) -> np.ndarray:
-    """|cone| at points (N, 3): the cone with apex ``apex``, edge rays ``rays`` (n, 3) and facet
-    normals ``normals`` (n, 3) in the cyclic order of docs/architecture.md (see sphprep.cone)."""
-    return _cone_api()[0](points, apex, rays, normals, kernel, h)
-
-
-def cone_solid_grad(points, apex, rays, normals, kernel: str | Kernel = "poly6", h: float = 1.0) -> np.ndarray:
-    """Gradient of :func:`cone_solid` with respect to the point, (N, 3) (see sphprep.cone)."""
-    return _cone_api()[1](points, apex, rays, normals, kernel, h)
-
-
+# the vertex cone: cone_solid and cone_solid_grad (sphprep.exact.cone) are re-exported here
 # ---------------------------------------------------------------------------------------
 # the Blocks protocol, exactly
 # ---------------------------------------------------------------------------------------
 class ExactBlocks:
-    """The Blocks protocol of docs/architecture.md from exact integrals (the "alg1-exact" method).
+    """The Blocks protocol (``sphprep.runtime.evaluator.Blocks``) from exact integrals (the "alg1-exact" method).
 
     ``scene`` needs the Scene attributes edge_beta, vertex_offsets, vertex_facets,
     vertex_edges, vertex_index, vertex_position, edge_points, edge_vertices and
     facet_normal.  ``vertex_support`` (S,) gives, per shared vertex, a radius beyond
     which its residual C_v is taken to vanish (default 2 h for every vertex, which
-    covers the shapes measured in DESIGN §3); the evaluator treats a vertex with
+    covers the shapes measured in docs/method.md §3); the evaluator treats a vertex with
     support 0 as having no residual and omits its term.
     """
 
@@ -387,8 +360,6 @@ class ExactBlocks:
         self._rays: np.ndarray | None = None
         # a vertex whose cone cannot be integrated exactly (facets merged within the coplanar
         # tolerance that do not meet in a line) gets no residual
-        from .lookup import cone_problem
-
         self.vertex_problems = {}
         for vid in np.flatnonzero(support > 0):
             _, rays, normals = self.vertex_cone(int(vid))
@@ -424,9 +395,9 @@ class ExactBlocks:
                 raise SphprepError(f"vertex id {vid} is out of range [0, {offsets.size - 1})")
             apex = np.asarray(sc.vertex_position, dtype=np.float64)[vid]
             if self._rays is None:
-                from .lookup import vertex_rays
-
-                self._rays = vertex_rays(sc)  # the same cone geometry the evaluator and the baker use
+                # the same cone geometry the evaluator and the baker use (stored in scene files)
+                rays = getattr(sc, "vertex_rays", None)
+                self._rays = vertex_rays(sc) if rays is None else np.asarray(rays, dtype=np.float64).reshape(-1, 3)
             ring = slice(int(offsets[vid]), int(offsets[vid + 1]))
             rays = self._rays[ring]
             normals = np.asarray(sc.facet_normal, dtype=np.float64)[np.asarray(sc.vertex_facets)[ring]]

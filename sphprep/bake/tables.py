@@ -1,24 +1,26 @@
-"""Baking tables: exact node values, validation against the exact blocks, resolution control, leave-outs.
+"""Baking tables: exact node values, B-spline coefficients, validation against the exact blocks,
+resolution control, leave-outs.
 
 This module owns :func:`bake_tables` (generic or per scene) and everything it
 needs to decide what to bake and to prove how good it is:
 
-- node values come from the exact blocks (``integrals.S1/dS1/S2``, ``cone_solid``)
-  in units of h, on the grids of :mod:`sphprep.lookup` (ghost nodes included;
-  beyond beta in [0, pi] the wedge integral is continued exactly, see
-  :func:`exact_edge`);
+- node values come from the exact blocks (``exact.integrals.S1/dS1/S2``, ``cone_solid``)
+  in units of h, on uniform grids with ghost nodes (beyond beta in [0, pi] the
+  wedge integral is continued exactly, see :func:`exact_edge`); every 2D/3D table
+  is stored as the cubic B-spline coefficients that interpolate them
+  (:func:`sphprep.bake.spline.bspline_prefilter`), rounded to the storage dtype;
 - every table is validated on random points that are not grid points
-  (generic edges: random beta too, with extra samples near 0 and pi), through
-  the same lookups the evaluator uses; max and RMS errors for linear and cubic
-  interpolation are stored with it;
+  (generic edges: random beta too, with extra samples near 0 and pi), by
+  evaluating the stored coefficients (:mod:`sphprep.bake.spline`); max and RMS
+  errors are stored with it;
 - with ``tol`` resolutions grow (from the measured error and the order of
-  the interpolation) until every table meets it or a size cap is reached;
+  the B-splines) until every table meets it or a size cap is reached;
 - per scene: one 2D edge slice per distinct beta, one |cone| table per
   distinct vertex shape (congruence under rotation), sized by the measured
   support of its residual C_v = |cone| - cone_core, and none where |C_v| stays
   below ``tol``.
 
-The evaluator never imports this module (it needs only lookup and tables).
+The runtime never imports this module (it reads what :mod:`sphprep.tables_file` writes).
 """
 from __future__ import annotations
 
@@ -31,12 +33,17 @@ from typing import Any, Callable
 
 import numpy as np
 
-from ._version import __version__
-from .errors import SphprepError
-from .h5io import sha256_file
-from .kernels import get as get_kernel
-from .lookup import EdgeLookup, GridStack, PlaneLookup, check_interpolation, wedge_distances
-from .tables import TableEntry, Tables, _check_h
+from sphprep._version import __version__
+from sphprep.bake.spline import EdgeLookup, GridStack, PlaneLookup, bspline_prefilter
+from sphprep.errors import SphprepError, check_h
+from sphprep.exact.cone import cone_solid, cone_solid_grad
+from sphprep.exact.core import cone_core_active
+from sphprep.exact.integrals import S1, S2, S2_and_grad, dS1
+from sphprep.exact.kernels import get as get_kernel
+from sphprep.geometry import cone_problem, vertex_cones, wedge_distances
+from sphprep.h5io import sha256_file
+from sphprep.prep.scene import load_scene
+from sphprep.tables_file import TableEntry, Tables
 
 #: ghost nodes beyond each end of every 2D/3D table axis (B-spline stencil plus prefilter margin)
 GHOST = 2
@@ -66,28 +73,12 @@ LEAVE_OUT_FLOOR = 1e-12
 Progress = Callable[[str, int, int], None]
 
 
-def _cone_functions():
-    """cone_solid / cone_solid_grad from the exact blocks (integrals re-exports cone when it lands)."""
-    from . import integrals
-
-    if hasattr(integrals, "cone_solid") and hasattr(integrals, "cone_solid_grad"):
-        return integrals.cone_solid, integrals.cone_solid_grad
-    try:
-        from . import cone
-    except ImportError as exc:  # pragma: no cover - only while the module is missing
-        raise SphprepError(f"the exact vertex cone integral is not available ({exc}); "
-                           "vertex tables cannot be baked") from None
-    return cone.cone_solid, cone.cone_solid_grad
-
-
 # ---------------------------------------------------------------------------------------------
 # exact node values (units of h)
 # ---------------------------------------------------------------------------------------------
 
 def exact_plane(kernel: str, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(S1(u), dS1/du) exactly, u in units of h."""
-    from .integrals import S1, dS1
-
     return S1(u, kernel, 1.0), dS1(u, kernel, 1.0)
 
 
@@ -99,8 +90,6 @@ def exact_edge(kernel: str, beta: np.ndarray, a: np.ndarray, b: np.ndarray) -> n
     and for beta > pi it is the complement of the wedge 2 pi - beta about the
     outward bisector, ``1 - S2(2 pi - beta, -a, -b)``. Ghost nodes use this.
     """
-    from .integrals import S2
-
     beta, a, b = np.broadcast_arrays(np.asarray(beta, float), np.asarray(a, float), np.asarray(b, float))
     out = np.empty(beta.shape)
     low = beta < 0.0
@@ -126,7 +115,6 @@ OCTANT_NORMALS = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 def exact_octant(kernel: str, p: np.ndarray) -> np.ndarray:
     """O(a, b, c) = |{y : y < 0 componentwise}| seen from p (N,3), units of h."""
-    cone_solid, _ = _cone_functions()
     return cone_solid(np.asarray(p, float).reshape(-1, 3), np.zeros(3), OCTANT_RAYS, OCTANT_NORMALS, kernel, 1.0)
 
 
@@ -234,22 +222,20 @@ def fibonacci_directions(n: int) -> np.ndarray:
 @dataclass
 class _Context:
     kernel: str
-    interpolation: str
     storage: str
     n_validation: int
     rng: np.random.Generator
     progress: Progress | None
 
 
-def _error_attrs(ctx: _Context, errs: dict, n_val: int) -> dict:
-    attrs = {"n_validation": int(n_val), "interpolation": ctx.interpolation}
-    for interp, (mx, rms, gmx) in errs.items():
-        attrs[f"max_error_{interp}"] = mx
-        attrs[f"rms_error_{interp}"] = rms
-        attrs[f"max_grad_error_{interp}"] = gmx
-    mx, rms, gmx = errs[ctx.interpolation]
-    attrs.update(max_error=mx, rms_error=rms, max_grad_error=gmx)
-    return attrs
+def _error_attrs(n_val: int, mx: float, rms: float, gmx: float) -> dict:
+    return {"n_validation": int(n_val), "max_error": mx, "rms_error": rms, "max_grad_error": gmx}
+
+
+def _coefficients(values: np.ndarray, storage: str) -> np.ndarray:
+    """The cubic B-spline coefficients interpolating node values, rounded to the storage dtype
+    (what the file stores and what validation evaluates)."""
+    return _rounded(bspline_prefilter(values, tuple(range(values.ndim))), storage)
 
 
 def bake_plane(ctx: _Context, intervals: int) -> TableEntry:
@@ -262,14 +248,12 @@ def bake_plane(ctx: _Context, intervals: int) -> TableEntry:
     n_val = ctx.n_validation
     us = ctx.rng.uniform(-1.0, 1.0, n_val)
     ev, eg = exact_plane(ctx.kernel, us)
-    errs = {}
-    for interp in ("linear", "cubic"):
-        v, g = PlaneLookup(values, slopes, -1.0, step, interp)(us)
-        errs[interp] = (*_errors(v, ev), float(np.max(np.abs(g - eg))))
-    attrs = _error_attrs(ctx, errs, n_val)
+    lookup = PlaneLookup(values, slopes, -1.0, step)
+    v, g = lookup(us)
+    attrs = _error_attrs(n_val, *_errors(v, ev), float(np.max(np.abs(g - eg))))
     attrs["resolution"] = [intervals]
     fine = np.linspace(-1.0, 1.0, min(20 * intervals, 200_000) + 1)
-    attrs["monotone"] = bool(np.all(np.diff(PlaneLookup(values, slopes, -1.0, step, ctx.interpolation)(fine)[0]) <= 0))
+    attrs["monotone"] = bool(np.all(np.diff(lookup(fine)[0]) <= 0))
     return TableEntry("plane", "plane", values, ("u",), np.array([-1.0]), np.array([step]), np.array([-1.0]),
                       np.array([1.0]), attrs, {"slope": slopes})
 
@@ -312,22 +296,17 @@ def _edge_validation(ctx: _Context, n_val: int, beta: float | None):
     betas = _edge_betas(rng, n_val) if beta is None else np.full(n_val, beta)
     a, b = _unit_disk(rng, n_val)
     d1, d2 = wedge_distances(betas, a, b)
-    from .integrals import S2_and_grad
-
     ev, eg1, eg2 = S2_and_grad(betas, d1, d2, ctx.kernel, 1.0)
     return betas, d1, d2, ev, eg1, eg2
 
 
-def _edge_errors(lookup_for, betas, d1, d2, ev, eg1, eg2, slice_ids=None):
+def _edge_errors(lookup, betas, d1, d2, ev, eg1, eg2) -> tuple[float, float, float]:
     """Value errors, and gradient errors as world-frame vectors |dg1 n1 + dg2 n2| (no 1/sin amplification)."""
-    errs = {}
     c, s = np.sin(0.5 * betas), np.cos(0.5 * betas)
-    for interp in ("linear", "cubic"):
-        v, g1, g2 = lookup_for(interp)(betas, d1, d2, slice_ids)
-        e1, e2 = g1 - eg1, g2 - eg2
-        gerr = np.hypot((e1 + e2) * c, (e1 - e2) * s)
-        errs[interp] = (*_errors(v, ev), float(gerr.max()))
-    return errs
+    v, g1, g2 = lookup(betas, d1, d2)
+    e1, e2 = g1 - eg1, g2 - eg2
+    gerr = np.hypot((e1 + e2) * c, (e1 - e2) * s)
+    return (*_errors(v, ev), float(gerr.max()))
 
 
 def bake_generic_edge(ctx: _Context, plane: TableEntry, res: tuple[int, int]) -> TableEntry:
@@ -337,19 +316,14 @@ def bake_generic_edge(ctx: _Context, plane: TableEntry, res: tuple[int, int]) ->
     pts = _nodes(lo, step, shape)
     values = _evaluate_chunked(lambda p: exact_edge(ctx.kernel, p[:, 0], p[:, 1], p[:, 2]), pts, "edge table",
                                ctx.progress).reshape(shape)
-    values = _rounded(values, ctx.storage)
+    coeffs = _coefficients(values, ctx.storage)
     betas, d1, d2, ev, eg1, eg2 = _edge_validation(ctx, ctx.n_validation, None)
-
-    def lookup_for(interp):
-        pl = PlaneLookup(plane.values, plane.extra["slope"], -1.0, plane.grid_step[0], interp)
-        el = EdgeLookup(GridStack(values[None], lo, step, interp), pl)
-        return lambda b, x, y, _ids: el(b, x, y)
-
-    errs = _edge_errors(lookup_for, betas, d1, d2, ev, eg1, eg2)
-    attrs = _error_attrs(ctx, errs, len(betas))
+    pl = PlaneLookup(plane.values, plane.extra["slope"], -1.0, plane.grid_step[0])
+    el = EdgeLookup(GridStack(coeffs[None], lo, step), pl)
+    attrs = _error_attrs(len(betas), *_edge_errors(el, betas, d1, d2, ev, eg1, eg2))
     attrs["resolution"] = [nb, nab, max(2, nab // 2)]
     attrs["ghost"] = GHOST
-    return TableEntry("edge", "edge", values, ("beta", "a", "b"), lo, step, np.array([0.0, -1.0, 0.0]),
+    return TableEntry("edge", "edge", coeffs, ("beta", "a", "b"), lo, step, np.array([0.0, -1.0, 0.0]),
                       np.array([np.pi, 1.0, 1.0]), attrs)
 
 
@@ -358,23 +332,20 @@ def bake_edge_slices(ctx: _Context, plane: TableEntry, betas: np.ndarray, nab: i
     """One exact (a, |b|) slice per distinct beta, each validated in the unit disk at its beta."""
     lo, step, shape = _edge_grid(None, nab)
     pts = _nodes(lo, step, shape)
+    pl = PlaneLookup(plane.values, plane.extra["slope"], -1.0, plane.grid_step[0])
     entries = []
     for k, beta in enumerate(betas):
         values = _evaluate_chunked(lambda p, beta=beta: exact_edge(ctx.kernel, beta, p[:, 0], p[:, 1]), pts,
                                    f"edge slice {k + 1}/{len(betas)}", ctx.progress).reshape(shape)
-        values = _rounded(values, ctx.storage)
+        coeffs = _coefficients(values, ctx.storage)
         vb, vd1, vd2, ev, eg1, eg2 = _edge_validation(ctx, ctx.n_validation, float(beta))
-
-        def lookup_for(interp, values=values, beta=beta):
-            pl = PlaneLookup(plane.values, plane.extra["slope"], -1.0, plane.grid_step[0], interp)
-            el = EdgeLookup(GridStack(values[None], lo[None], step[None], interp), pl, np.array([beta]))
-            return lambda b, x, y, ids: el(None, x, y, np.zeros(len(x), dtype=np.intp))
-
-        errs = _edge_errors(lookup_for, vb, vd1, vd2, ev, eg1, eg2)
-        attrs = _error_attrs(ctx, errs, len(vb))
+        el = EdgeLookup(GridStack(coeffs[None], lo[None], step[None]), pl, np.array([beta]))
+        errs = _edge_errors(lambda b, x, y, el=el: el(None, x, y, np.zeros(len(x), dtype=np.intp)),
+                            vb, vd1, vd2, ev, eg1, eg2)
+        attrs = _error_attrs(len(vb), *errs)
         attrs.update(beta=float(beta), beta_deg=float(np.degrees(beta)), resolution=[nab, max(2, nab // 2)],
                      ghost=GHOST, edges=int(counts[k]))
-        entries.append(TableEntry(f"edges/slice_{k:03d}", "edge", values, ("a", "b"), lo, step,
+        entries.append(TableEntry(f"edges/slice_{k:03d}", "edge", coeffs, ("a", "b"), lo, step,
                                   np.array([-1.0, 0.0]), np.array([1.0, 1.0]), attrs))
     return entries
 
@@ -386,11 +357,10 @@ def _cube_grid(radius: float, intervals: int):
 
 def _cone_table(ctx: _Context, rays, normals, radius: float, intervals: int, label: str, sample_ball: bool):
     """|cone| on the cube [-radius, radius]^3 and its validation (ball of that radius, or the cube)."""
-    cone_solid, cone_solid_grad = _cone_functions()
     lo, step, shape = _cube_grid(radius, intervals)
     pts = _nodes(lo, step, shape)
     fn = lambda p: cone_solid(p, np.zeros(3), rays, normals, ctx.kernel, 1.0)
-    values = _rounded(_evaluate_chunked(fn, pts, label, ctx.progress).reshape(shape), ctx.storage)
+    coeffs = _coefficients(_evaluate_chunked(fn, pts, label, ctx.progress).reshape(shape), ctx.storage)
     n_val = ctx.n_validation
     if sample_ball:
         xs = _unit_ball(ctx.rng, n_val) * radius
@@ -398,13 +368,10 @@ def _cone_table(ctx: _Context, rays, normals, radius: float, intervals: int, lab
         xs = ctx.rng.uniform(-radius, radius, (n_val, 3))
     ev = cone_solid(xs, np.zeros(3), rays, normals, ctx.kernel, 1.0)
     eg = cone_solid_grad(xs, np.zeros(3), rays, normals, ctx.kernel, 1.0)
-    errs = {}
-    for interp in ("linear", "cubic"):
-        v, g = GridStack(values[None], lo, step, interp)(xs)
-        errs[interp] = (*_errors(np.clip(v, 0.0, 1.0), ev), float(np.max(np.linalg.norm(g - eg, axis=1))))
-    attrs = _error_attrs(ctx, errs, n_val)
+    v, g = GridStack(coeffs[None], lo, step)(xs)
+    attrs = _error_attrs(n_val, *_errors(np.clip(v, 0.0, 1.0), ev), float(np.max(np.linalg.norm(g - eg, axis=1))))
     attrs.update(resolution=[intervals] * 3, ghost=GHOST)
-    return values, lo, step, attrs
+    return coeffs, lo, step, attrs
 
 
 def bake_octant(ctx: _Context, intervals: int, support_corner: float, support_saddle: float) -> TableEntry:
@@ -430,10 +397,6 @@ def residual_samples(kernel: str, rays: np.ndarray, normals: np.ndarray, convex:
 
     0 where no feature of the cone is active (there the evaluator adds no term).
     """
-    from .evaluator import cone_core_active
-    from .integrals import S1, S2
-
-    cone_solid, _ = _cone_functions()
     betas = np.asarray(betas, float)
 
     # only values matter here: zero slopes skip the exact gradients (most of the cost)
@@ -589,7 +552,7 @@ def _nodes_of(kind: str, res) -> int:
 
 def _to_tol(kind: str, res, build, ctx: _Context, tol: float | None, notes: list):
     """Build at ``res``; with ``tol``, grow until the max error meets it or the size cap is hit."""
-    order = 3 if ctx.interpolation == "cubic" else 1
+    order = 3  # cubic B-splines (the plane's cubic Hermite converges alike)
     while True:
         out = build(res)
         worst = max(e.max_error for e in (out if isinstance(out, list) else [out])) if out else 0.0
@@ -664,15 +627,13 @@ def parse_resolution(spec) -> dict:
 
 def _load_scene_arg(scene) -> tuple[Any, str]:
     if isinstance(scene, (str, os.PathLike)):
-        from .scene import load_scene
-
         path = Path(scene)
         return load_scene(path), sha256_file(path)
     return scene, ""
 
 
 def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None = None,
-                resolution=None, interpolation: str = "cubic", storage: str = "float64",
+                resolution=None, storage: str = "float64",
                 validation: int = DEFAULT_VALIDATION, seed: int = 0, beta_tol: float = 1e-9,
                 shape_tol: float = 1e-6, progress: Progress | None = None) -> Tables:
     """Bake generic tables (``scene=None``) or the tables one scene needs, validated against exact blocks.
@@ -681,19 +642,16 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
     file path. ``tol`` grows resolutions until every table's max error meets it
     (or says it cannot) and leaves out vertex shapes whose residual stays below
     it. ``resolution`` overrides grid intervals (see :func:`parse_resolution`).
-    ``interpolation`` ("cubic" or "linear") is recorded as the default and is the
-    one ``tol`` applies to (both are validated). ``storage`` is the on-disk dtype
-    of the 2D/3D tables ("float64" or "float32"); validation sees the stored
-    precision. ``validation`` random off-grid points per table, drawn with
+    ``storage`` is the on-disk dtype of the 2D/3D tables' B-spline coefficients
+    ("float64" or "float32"); validation evaluates the stored (rounded) coefficients. ``validation`` random off-grid points per table, drawn with
     ``seed``. Scene bakes: edges whose betas differ by at most ``beta_tol``
     (radians, chained) share a slice, vertices whose cones agree within
     ``shape_tol`` share a table. ``progress(label, done, total)`` is called
     while baking. Refusals are SphprepError.
     """
     t0 = time.perf_counter()
-    h = _check_h(h)
+    h = check_h(h)
     kernel = get_kernel(kernel).name
-    interpolation = check_interpolation(interpolation)
     if storage not in ("float64", "float32"):
         raise SphprepError(f"storage must be float64 or float32, not {storage!r}")
     if tol is not None:
@@ -706,7 +664,7 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
         raise SphprepError("beta_tol and shape_tol must be >= 0")
     res = dict(DEFAULT_RESOLUTION)
     res.update(parse_resolution(resolution))
-    ctx = _Context(kernel, interpolation, storage, int(validation), np.random.default_rng(seed), progress)
+    ctx = _Context(kernel, storage, int(validation), np.random.default_rng(seed), progress)
     notes: list = []
     scene_obj, scene_sha = _load_scene_arg(scene) if scene is not None else (None, "")
     if scene_obj is not None and getattr(scene_obj, "h", None) is not None and \
@@ -715,7 +673,7 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
                            "bake for the scene's h")
 
     plane, res["plane"] = _to_tol("plane", res["plane"], lambda r: bake_plane(ctx, r), ctx, tol, notes)
-    tables = Tables(kernel=kernel, h=h, interpolation=interpolation, storage_dtype=storage, tol=tol)
+    tables = Tables(kernel=kernel, h=h, storage_dtype=storage, tol=tol)
     tables.entries["plane"] = plane
     if scene_obj is None:
         _bake_generic(ctx, tables, plane, res, tol, notes)
@@ -764,8 +722,6 @@ def _bake_generic(ctx, tables, plane, res, tol, notes):
 
 
 def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol, shape_tol):
-    from .lookup import vertex_cones
-
     tables.scope = "scene"
     tables.scene_fingerprint = str(getattr(scene, "fingerprint", ""))
     tables.scene_sha256 = scene_sha
@@ -805,8 +761,6 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         floor = tol if tol is not None else LEAVE_OUT_FLOOR
         kept = []
         left = 0
-        from .lookup import cone_problem
-
         for k, (rays, normals, first) in enumerate(reps):
             members = int(np.sum(shape_of == k))
             problem = cone_problem(rays, normals)

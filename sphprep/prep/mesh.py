@@ -1,11 +1,11 @@
-"""From a mesh file (or arrays) to a clean, closed, oriented triangle mesh (DESIGN §2).
+"""From a mesh file (or arrays) to a clean, closed, oriented triangle mesh (docs/method.md §2).
 
 This module owns loading (any format trimesh reads), welding, removal of
 degenerate and duplicate faces, the refusals (empty, non-finite, non-manifold
 edges and vertices, non-orientable, open) and orientation: winding made
 consistent per body, then each closed body oriented so that its face normals
 point into the fluid.  Facets, shared edges and shared vertices are
-``sphprep.features``; the Scene that holds everything is ``sphprep.scene``.
+``sphprep.prep.features``; the Scene that holds everything is ``sphprep.prep.scene``.
 
 Orientation rule (documented in docs/scene-format.md): bodies may be nested.
 A body contained in an even number of other bodies bounds solid on its inside
@@ -21,11 +21,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import trimesh
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 from scipy.spatial import cKDTree
 
-from .errors import SphprepError
+from sphprep.errors import SphprepError
+from sphprep.geometry import winding_numbers
+from sphprep.h5io import sha256_file
+from sphprep.scene_file import FLUID_SIDES
 
 #: Default weld tolerance as a fraction of the bounding-box diagonal.  The real
 #: meshes in ../shared/meshes need at least 1.3e-15 (CAD STL soups whose copies of
@@ -37,7 +41,6 @@ DEFAULT_WELD_TOL_REL = 1e-7
 #: so genuine slivers (a 1e-9-high fan triangle) survive with usable normals.
 DEGENERATE_HEIGHT_REL = 1e-12
 
-FLUID_SIDES = ("outside", "inside")
 
 
 def format_point(p) -> str:
@@ -90,8 +93,6 @@ def load_mesh(source) -> RawMesh:
     A file holding several solids or a scene graph is flattened into one mesh
     (transforms applied).  Nothing is cleaned or merged here.
     """
-    import trimesh
-
     if isinstance(source, trimesh.Trimesh):
         v, f = _as_arrays(source.vertices, source.faces)
         return RawMesh(v, f, "<trimesh.Trimesh>", array_sha256(v, f))
@@ -114,8 +115,6 @@ def load_mesh(source) -> RawMesh:
     if not isinstance(loaded, trimesh.Trimesh) or faces is None or len(faces) == 0:
         raise SphprepError(f"{path} holds no triangles (empty mesh or point cloud); give a mesh with closed surfaces")
     v, f = _as_arrays(loaded.vertices, loaded.faces)
-    from .h5io import sha256_file
-
     return RawMesh(v, f, path.name, sha256_file(path))
 
 
@@ -304,29 +303,6 @@ def _winding_flips(topo: Topology, n_faces: int) -> tuple[np.ndarray, np.ndarray
     return acc[:n_faces], body.astype(np.int64), int(n_bodies)
 
 
-def winding_numbers(points: np.ndarray, triangles: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
-    """Generalised winding number of each point with respect to oriented triangles (M,3,3).
-
-    Sum of signed solid angles (Van Oosterom & Strackee) over 4 pi; vectorised
-    over (point, triangle) pairs in bounded chunks.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    out = np.zeros(len(points))
-    if len(points) == 0 or len(triangles) == 0:
-        return out
-    step = max(1, chunk // len(triangles))
-    for s in range(0, len(points), step):
-        p = points[s:s + step, None, None, :]
-        r = triangles[None, :, :, :] - p  # (n, M, 3, 3)
-        a, b, c = r[..., 0, :], r[..., 1, :], r[..., 2, :]
-        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
-        num = np.einsum("...i,...i", a, np.cross(b, c))
-        den = la * lb * lc + np.einsum("...i,...i", a, b) * lc + np.einsum("...i,...i", a, c) * lb \
-            + np.einsum("...i,...i", b, c) * la
-        out[s:s + step] = (2.0 * np.arctan2(num, den)).sum(axis=1) / (4.0 * np.pi)
-    return out
-
-
 def _signed_volumes(vertices, faces, body, n_bodies):
     tri = vertices[faces]
     # Volumes about each body's own centroid keep round-off small for bodies far from the origin.
@@ -458,7 +434,7 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
                 "--allow-open (allow_open=True) to keep them as open edges")
         warnings.append(
             f"open mesh: {len(open_edges)} boundary edges in {where}; open edges are outside the model "
-            "(DESIGN §5) and bodies with holes are oriented by their signed volume, which may be wrong")
+            "(docs/method.md §5) and bodies with holes are oriented by their signed volume, which may be wrong")
 
     body_open = np.zeros(n_bodies, dtype=bool)
     if len(open_ids):

@@ -1,16 +1,16 @@
-"""The :class:`Tables` container and its versioned HDF5 schema (docs/tables-format.md).
+"""The tables HDF5 schema (docs/tables-format.md, schema version 2): what a set of baked tables is.
 
-This module owns what a set of baked tables *is* in memory and on disk:
-named uniform-grid tables (plane, edge, vertex) with their grids, measured
-errors and provenance, the per-scene maps of scene tables, saving (atomic,
-through :mod:`sphprep.h5io`), loading with validation (kind, version,
-required datasets, shapes, checksums), :func:`describe` for ``sphprep info``,
-:func:`default_tables` for the generic tables shipped in ``tables/``, and
-:func:`check_compatible` for combining tables with a scene.
+This module owns the :class:`Tables` container (named uniform-grid tables, plane, edge and
+vertex, with their grids, measured errors and provenance, plus the per-scene maps of scene
+tables), saving (atomic, through :mod:`sphprep.h5io`), loading with validation (kind, version,
+required datasets, shapes, checksums, what is stored), :func:`describe` for ``sphprep info``
+and :func:`check_compatible` for pairing tables with a scene. numpy and h5py only: the runtime
+reads tables with this module alone.
 
-Distances are stored in units of h; a table set records the h it was made
-for (``Tables.h``), and one baked for h = 1 serves any h after scaling.
-Baking lives in :mod:`sphprep.bake` (``bake_tables`` here is a lazy alias).
+The plane table stores node values and slopes (cubic Hermite); every 2D/3D table stores cubic
+B-spline coefficients (``stored = "bspline3_coefficients"``), evaluated without a prefilter.
+Distances are in units of h; a table set records the h it was made for (``Tables.h``), and one
+baked for h = 1 serves any h after scaling. Baking lives in :mod:`sphprep.bake`.
 """
 from __future__ import annotations
 
@@ -25,32 +25,37 @@ from typing import Any
 
 import numpy as np
 
-from .errors import SphprepError
-from .h5io import atomic_h5, attr_str, open_h5
-from .kernels import KERNELS
-from .lookup import check_interpolation
+from sphprep.errors import SphprepError, check_h
+from sphprep.h5io import atomic_h5, attr_str, open_h5
+
+#: the kernels a tables file may name (``sphprep.exact.kernels.KERNELS`` defines them)
+KERNEL_NAMES = ("poly6", "cubic", "wendland")
 
 #: table kinds of the JSON report and the ``kind`` attribute
 KINDS = ("plane", "edge", "vertex")
 #: datasets of each scope that must be present
 REQUIRED = {"generic": ("plane", "plane_slope", "edge", "octant"), "scene": ("plane", "plane_slope")}
 #: attributes every table dataset carries
-TABLE_ATTRS = ("kind", "axes", "grid_lo", "grid_step", "domain_lo", "domain_hi", "interpolation",
+TABLE_ATTRS = ("kind", "axes", "stored", "grid_lo", "grid_step", "domain_lo", "domain_hi",
                "max_error", "rms_error", "n_validation", "sha256")
+#: what the ``stored`` attribute says: the plane table holds values (and /plane_slope the slopes),
+#: every other table cubic B-spline coefficients
+STORED_VALUES = "values"
+STORED_BSPLINE = "bspline3_coefficients"
 #: root attributes (beyond h5io's provenance) every tables file carries
-ROOT_ATTRS = ("kernel", "h", "interpolation", "scope", "units", "storage_dtype", "tol",
+ROOT_ATTRS = ("kernel", "h", "scope", "units", "storage_dtype", "tol",
               "scene_fingerprint", "scene_sha256", "scene_source_name", "left_out")
 #: relative tolerance on h when a scene and tables are combined
 H_RTOL = 1e-9
-#: where shipped default tables are looked for (besides $SPHPREP_TABLES_DIR)
-_PACKAGE_DIR = Path(__file__).resolve().parent
 
 
 @dataclass
 class TableEntry:
-    """One table: node values on a uniform grid plus what it is and how good it is.
+    """One table on a uniform grid plus what it is and how good it is.
 
-    Node j on axis m is at ``grid_lo[m] + j * grid_step[m]`` (units of h; beta in
+    ``values`` is the stored array: node values for the plane table (``kind == "plane"``, with
+    the slopes in ``extra["slope"]``), cubic B-spline coefficients for every other table
+    (:attr:`stored`). Node j on axis m is at ``grid_lo[m] + j * grid_step[m]`` (units of h; beta in
     radians). The grid includes ghost nodes beyond ``[domain_lo, domain_hi]``,
     the region where the table is valid and was validated.
     """
@@ -69,6 +74,10 @@ class TableEntry:
     @property
     def shape(self) -> tuple[int, ...]:
         return tuple(int(n) for n in self.values.shape)
+
+    @property
+    def stored(self) -> str:
+        return STORED_VALUES if self.kind == "plane" else STORED_BSPLINE
 
     @property
     def max_error(self) -> float:
@@ -92,7 +101,6 @@ class Tables:
 
     kernel: str
     h: float
-    interpolation: str = "cubic"
     scope: str = "generic"
     entries: dict = field(default_factory=dict)
     scene_map: dict | None = None
@@ -108,15 +116,9 @@ class Tables:
     # ---- views ---------------------------------------------------------------------------------
     def with_h(self, h: float) -> "Tables":
         """The same tables (units of h) set for another support radius."""
-        h = _check_h(h)
+        h = check_h(h)
         out = copy.copy(self)
         out.h = h
-        return out
-
-    def with_interpolation(self, interpolation: str) -> "Tables":
-        """The same node values read with another interpolation (errors measured at bake for both)."""
-        out = copy.copy(self)
-        out.interpolation = check_interpolation(interpolation)
         return out
 
     def table_list(self) -> list[dict]:
@@ -127,8 +129,7 @@ class Tables:
             nbytes = e.values.size * itemsize + sum(a.size * itemsize for a in e.extra.values())
             row = {"name": name, "kind": e.kind, "shape": list(e.shape), "bytes": int(nbytes),
                    "max_error": _num(e.attrs.get("max_error")), "rms_error": _num(e.attrs.get("rms_error"))}
-            for key in ("beta_deg", "radius", "support", "vertices", "edges", "max_error_linear",
-                        "max_error_cubic", "max_grad_error", "tol_met"):
+            for key in ("beta_deg", "radius", "support", "vertices", "edges", "max_grad_error", "tol_met"):
                 if key in e.attrs:
                     val = e.attrs[key]
                     row[key] = bool(val) if key == "tol_met" else _num(val)
@@ -142,7 +143,7 @@ class Tables:
     def describe(self) -> str:
         """Human-readable multi-line summary (what ``sphprep info`` prints)."""
         lines = [f"sphprep tables: {self.scope}, kernel {self.kernel}, h = {self.h:g} "
-                 f"(distances stored in units of h), interpolation {self.interpolation}, "
+                 f"(distances stored in units of h), cubic B-spline coefficients "
                  f"stored as {self.storage_dtype}"]
         if self.path:
             lines[0] = f"{self.path}: " + lines[0]
@@ -173,7 +174,6 @@ class Tables:
         with atomic_h5(path, "tables", force) as f:
             f.attrs["kernel"] = self.kernel
             f.attrs["h"] = float(self.h)
-            f.attrs["interpolation"] = self.interpolation
             f.attrs["scope"] = self.scope
             f.attrs["units"] = "h"
             f.attrs["storage_dtype"] = dtype.name
@@ -187,6 +187,7 @@ class Tables:
                 data = np.ascontiguousarray(e.values, dtype=_entry_dtype(e, dtype))
                 ds = f.create_dataset(name, data=data, **_filters(data))
                 ds.attrs["kind"] = e.kind
+                ds.attrs["stored"] = e.stored
                 ds.attrs["axes"] = json.dumps(list(e.axes))
                 ds.attrs["grid_lo"] = np.asarray(e.grid_lo, dtype=np.float64)
                 ds.attrs["grid_step"] = np.asarray(e.grid_step, dtype=np.float64)
@@ -196,7 +197,7 @@ class Tables:
                 ds.attrs["shape"] = np.array(e.shape, dtype=np.int64)
                 ds.attrs["sha256"] = _digest(data)
                 for key, val in e.attrs.items():
-                    if key in ("kind", "axes", "sha256"):
+                    if key in ("kind", "axes", "sha256", "stored"):
                         continue
                     ds.attrs[key] = _attr_value(val)
                 for key, arr in e.extra.items():
@@ -215,7 +216,7 @@ class Tables:
 # reading
 # ---------------------------------------------------------------------------------------------
 
-def load_tables(path: str | os.PathLike, interpolation: str | None = None) -> Tables:
+def load_tables(path: str | os.PathLike) -> Tables:
     """Read a tables file, refusing (one-line SphprepError) anything corrupted, truncated or of another version."""
     path = Path(path)
     with open_h5(path, "tables") as f:
@@ -224,7 +225,7 @@ def load_tables(path: str | os.PathLike, interpolation: str | None = None) -> Ta
             raise SphprepError(f"{path} is not a complete tables file: root attributes {', '.join(missing)} "
                                "are missing; regenerate it with `sphprep tables`")
         kernel = attr_str(f.attrs["kernel"])
-        if kernel not in KERNELS:
+        if kernel not in KERNEL_NAMES:
             raise SphprepError(f"{path} names an unknown kernel {kernel!r}; regenerate it with `sphprep tables`")
         scope = attr_str(f.attrs["scope"])
         if scope not in REQUIRED:
@@ -235,8 +236,7 @@ def load_tables(path: str | os.PathLike, interpolation: str | None = None) -> Ta
                                    "regenerate it with `sphprep tables`")
         tol = float(f.attrs["tol"])
         tables = Tables(
-            kernel=kernel, h=_check_h(float(f.attrs["h"]), path), interpolation=attr_str(f.attrs["interpolation"]),
-            scope=scope, scene_fingerprint=attr_str(f.attrs["scene_fingerprint"]),
+            kernel=kernel, h=check_h(f.attrs["h"], str(path)), scope=scope, scene_fingerprint=attr_str(f.attrs["scene_fingerprint"]),
             scene_sha256=attr_str(f.attrs["scene_sha256"]), scene_source_name=attr_str(f.attrs["scene_source_name"]),
             storage_dtype=attr_str(f.attrs["storage_dtype"]), tol=None if math.isnan(tol) else tol,
             left_out=list(json.loads(attr_str(f.attrs["left_out"]))),
@@ -257,10 +257,6 @@ def load_tables(path: str | os.PathLike, interpolation: str | None = None) -> Ta
             for key in ("edge_slice", "vertex_shape", "vertex_rotation", "vertex_support"):
                 if key not in tables.scene_map:
                     raise SphprepError(f"{path}: /scene_map/{key} is missing; regenerate the tables")
-    if interpolation is not None:
-        tables.interpolation = check_interpolation(interpolation)
-    else:
-        check_interpolation(tables.interpolation)
     _check_entries(tables, path)
     return tables
 
@@ -285,7 +281,7 @@ def _read_entry(f, name: str, path: Path) -> TableEntry:
     values = _read_checked(f, name, path)
     attrs = {}
     for key, val in ds.attrs.items():
-        if key in ("grid_lo", "grid_step", "grid_hi", "domain_lo", "domain_hi", "shape", "axes", "sha256"):
+        if key in ("grid_lo", "grid_step", "grid_hi", "domain_lo", "domain_hi", "shape", "axes", "sha256", "stored"):
             continue
         attrs[key] = _from_attr(val)
     entry = TableEntry(
@@ -296,6 +292,9 @@ def _read_entry(f, name: str, path: Path) -> TableEntry:
         domain_hi=np.asarray(ds.attrs["domain_hi"], dtype=np.float64), attrs=attrs)
     if entry.kind not in KINDS:
         raise SphprepError(f"{path}: table /{name} has unknown kind {entry.kind!r}; regenerate it")
+    if attr_str(ds.attrs["stored"]) != entry.stored:
+        raise SphprepError(f"{path}: table /{name} stores {attr_str(ds.attrs['stored'])!r}, expected "
+                           f"{entry.stored!r}; regenerate it with `sphprep tables`")
     ndim = values.ndim
     if entry.grid_lo.shape != (ndim,) or entry.grid_step.shape != (ndim,) or len(entry.axes) != ndim:
         raise SphprepError(f"{path}: table /{name} grid attributes do not match its {ndim}-D shape; regenerate it")
@@ -335,41 +334,14 @@ def describe(path: str | os.PathLike) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# shipped defaults and compatibility
+# compatibility
 # ---------------------------------------------------------------------------------------------
 
-def default_table_path(kernel: str = "poly6") -> Path:
-    """Path of the shipped generic tables for ``kernel``.
-
-    Looked up in ``$SPHPREP_TABLES_DIR``, then ``sphprep/data/`` (an installed
-    package), then the source checkout's ``tables/``.
-    """
-    kernel = str(kernel).lower()
-    if kernel not in KERNELS:
-        raise SphprepError(f"unknown kernel {kernel!r}; valid kernels: {', '.join(KERNELS)}")
-    name = f"generic-{kernel}.h5"
-    dirs = []
-    if os.environ.get("SPHPREP_TABLES_DIR"):
-        dirs.append(Path(os.environ["SPHPREP_TABLES_DIR"]))
-    dirs += [_PACKAGE_DIR / "data", _PACKAGE_DIR.parent / "tables"]
-    for d in dirs:
-        if (d / name).is_file():
-            return d / name
-    raise SphprepError(f"shipped tables {name} not found (looked in {', '.join(map(str, dirs))}); regenerate them "
-                       f"with `sphprep tables --kernel {kernel} --h 1 --storage float32 -o tables/{name} --force`")
-
-
-def default_tables(kernel: str = "poly6", h: float | None = None, interpolation: str | None = None) -> Tables:
-    """The shipped generic tables for ``kernel`` (baked in units of h), set for support radius ``h``."""
-    if h is None:
-        raise SphprepError("default_tables needs the support radius: pass h=")
-    return load_tables(default_table_path(kernel), interpolation=interpolation).with_h(h)
-
-
 def check_compatible(scene: Any, tables: Tables) -> None:
-    """Refuse a scene/tables pair whose kernel, h or (for scene tables) scene differ."""
+    """Refuse a scene/tables pair whose kernel (when the scene records one), h (when the scene
+    records one) or, for scene tables, scene differ. The one compatibility check: TableBlocks runs it."""
     kernel = getattr(scene, "kernel", None)
-    if kernel is not None and str(kernel) != tables.kernel:
+    if kernel and str(kernel) != tables.kernel:
         raise SphprepError(f"the scene was prepared for kernel {kernel!r} but the tables are for {tables.kernel!r}; "
                            "bake tables for the scene's kernel")
     h = getattr(scene, "h", None)
@@ -377,7 +349,7 @@ def check_compatible(scene: Any, tables: Tables) -> None:
         raise SphprepError(f"the scene was prepared for h = {float(h):g} but the tables are set for h = "
                            f"{float(tables.h):g}; use tables for the same h (default_tables(kernel, h={float(h):g}))")
     if tables.scope == "scene":
-        fp = getattr(scene, "fingerprint", "")
+        fp = scene.fingerprint
         if fp != tables.scene_fingerprint:
             raise SphprepError(f"these tables were baked for another scene (fingerprint "
                                f"{tables.scene_fingerprint[:12]}, this scene {str(fp)[:12]}); "
@@ -386,13 +358,6 @@ def check_compatible(scene: Any, tables: Tables) -> None:
         if len(m["edge_slice"]) != len(np.asarray(scene.edge_beta)) or \
                 len(m["vertex_shape"]) != len(np.asarray(scene.vertex_position).reshape(-1, 3)):
             raise SphprepError("the scene tables' edge/vertex maps do not match this scene's features; re-bake them")
-
-
-def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None = None, **options) -> Tables:
-    """Bake tables (see :func:`sphprep.bake.bake_tables`); kept here so ``sphprep.bake_tables`` is lazy."""
-    from .bake import bake_tables as _bake
-
-    return _bake(h, kernel=kernel, scene=scene, tol=tol, **options)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -414,17 +379,6 @@ def _filters(data: np.ndarray) -> dict:
     if data.size < COMPRESS_MIN:
         return {}
     return {"compression": "gzip", "compression_opts": 6, "shuffle": True, "chunks": data.shape}
-
-
-def _check_h(h, path=None) -> float:
-    try:
-        h = float(h)
-    except (TypeError, ValueError):
-        h = math.nan
-    if not (math.isfinite(h) and h > 0):
-        where = f"{path}: " if path else ""
-        raise SphprepError(f"{where}support radius h must be a positive length, got {h}")
-    return h
 
 
 def _digest(data: np.ndarray) -> str:
@@ -477,5 +431,4 @@ def _json_default(obj):
     raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
 
 
-__all__ = ["Tables", "TableEntry", "load_tables", "default_tables", "default_table_path", "describe",
-           "check_compatible", "bake_tables"]
+__all__ = ["Tables", "TableEntry", "load_tables", "describe", "check_compatible", "KERNEL_NAMES"]

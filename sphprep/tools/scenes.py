@@ -4,7 +4,7 @@ Owns the geometry every comparison in sphprep runs on (``sphprep bench`` and the
 stress suite): each builder returns a closed ``trimesh.Trimesh`` wound with normals
 pointing out of the enclosed volume, and :class:`SceneSpec` adds which side holds
 the fluid.  :func:`standard_scenes` lists the standard set; :func:`prepare` turns a
-spec into a :class:`sphprep.scene.Scene`.  The real meshes (fandisk, bunny) are read
+spec into a :class:`sphprep.prep.scene.Scene`.  The real meshes (fandisk, bunny) are read
 from ``../shared/meshes`` when present and rescaled so that their bounding-box
 diagonal is ``REAL_MESH_DIAGONAL_H`` support radii, so every scene runs at one h.
 """
@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .errors import SphprepError
+from sphprep.errors import SphprepError
+from sphprep.prep.scene import prepare_mesh
 
 #: Real meshes are scaled so that their bounding-box diagonal is this many h.
 REAL_MESH_DIAGONAL_H = 25.0
@@ -210,7 +211,5 @@ def user_scene(path: str | Path, fluid: str = "outside", h: float | None = None)
 
 
 def prepare(spec: SceneSpec, h: float | None = None):
-    """The spec as a prepared :class:`sphprep.scene.Scene` (welded, oriented, features found)."""
-    from .scene import prepare_mesh
-
+    """The spec as a prepared :class:`sphprep.prep.scene.Scene` (welded, oriented, features found)."""
     return prepare_mesh(spec.mesh, fluid=spec.fluid, h=h)

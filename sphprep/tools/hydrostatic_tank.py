@@ -1,16 +1,16 @@
 """A stiff hydrostatic tank: a minimal weakly compressible SPH solver using only sphprep's public API.
 
-Run:  python examples/hydrostatic_tank.py --out docs/img      (about 5 minutes on 2 cores)
-      python examples/hydrostatic_tank.py --steps 5 --no-plots   (a smoke test)
+Run:  python -m sphprep.tools.hydrostatic_tank --out docs/img      (about 5 minutes on 2 cores)
+      python -m sphprep.tools.hydrostatic_tank --steps 5 --no-plots   (a smoke test)
 Also run by ``sphprep check --solver``.
 
 What it does, as an external solver would use sphprep:
 
 - the container (and, in the second run, the container with a box obstacle on its floor: convex
   edges and corners under water) is one closed mesh handed to ``sphprep.prepare_mesh(...,
-  fluid="inside")``; ``sphprep.Boundary(scene, tables)`` gives gamma, its gradient and, for the
+  fluid="inside")``; ``sphprep.boundary_for(scene, tables)`` gives gamma, its gradient and, for the
   report, which features each particle sees;
-- fluid-fluid kernel: the cubic spline with support h (DESIGN §1; the same kernel as the
+- fluid-fluid kernel: the cubic spline with support h (docs/method.md §1; the same kernel as the
   boundary tables, which is what makes rho0 * gamma' the missing part of the density sum);
   h = 2.5 dx;
 - density: ``rho_i = sum_j m W_ij + rho0 * gamma'_i`` (self term included), recomputed every step;
@@ -43,7 +43,7 @@ What it does, as an external solver would use sphprep:
 
 "Planes only" is the same solver with a Blocks provider that keeps the plane table and drops
 every edge and vertex term (``PlanesOnlyBlocks``): gamma' = sum over active facets of S1(d_p), the
-wall weight of Harada et al. (2007). It is passed to ``sphprep.Boundary(scene, blocks=...)``.
+wall weight of Harada et al. (2007). It is passed to ``Boundary(scene, blocks)`` (sphprep.runtime.evaluator).
 
 Reported per run and method: max and RMS of (rho - rho_hyd(z)) / rho0 for particles near walls,
 edges and corners (and inside, for scale) below the free-surface layer, with
@@ -62,7 +62,11 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-import sphprep
+from sphprep.bake import bake_tables
+from sphprep.errors import SphprepError
+from sphprep.facade import boundary_for, default_tables
+from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.evaluator import Boundary
 
 KERNEL = "cubic"
 RHO0 = 1000.0
@@ -176,7 +180,7 @@ OBSTACLE = Setup("obstacle", obstacle_cells=((8, 3), (16, 9), 6))
 
 
 # ---------------------------------------------------------------------------------------------
-# kernel (cubic spline, support h, DESIGN §1)
+# kernel (cubic spline, support h, docs/method.md §1)
 # ---------------------------------------------------------------------------------------------
 
 def kernel_w(r, h):
@@ -208,7 +212,7 @@ class PlanesOnlyBlocks:
     edge and vertex term, so that ``Boundary`` returns gamma' = sum of S1(d_p) over active facets.
 
     Returning 0 for concave edges removes their -S2. Convex edges also discount each of their two
-    facets' S1 once ((1 - b_p) S1, DESIGN §4); returning S1(d1) + S1(d2) for them gives that back.
+    facets' S1 once ((1 - b_p) S1, docs/method.md §4); returning S1(d1) + S1(d2) for them gives that back.
     No vertex has a residual (vertex_support 0). (Evaluated from inside the solid, where the
     evaluator swaps edge types, this is not meaningful; penetrated particles are counted apart.)
     """
@@ -287,7 +291,7 @@ def hydrostatic_density(z, fill_height, B):
 
 def make_scene(setup: Setup):
     V, F = tank_mesh(setup.size, setup.obstacle)
-    return sphprep.prepare_mesh((V, F), fluid="inside", h=setup.h)
+    return prepare_mesh((V, F), fluid="inside", h=setup.h)
 
 
 def make_tables(scene, h, which="generic"):
@@ -295,10 +299,10 @@ def make_tables(scene, h, which="generic"):
     for this scene."""
     if which == "generic":
         try:
-            return sphprep.default_tables(KERNEL, h=h), "generic"
-        except sphprep.SphprepError:
+            return default_tables(KERNEL, h=h), "generic"
+        except SphprepError:
             pass
-    return sphprep.bake_tables(h, KERNEL, scene=scene), "scene"
+    return bake_tables(h, KERNEL, scene=scene), "scene"
 
 
 def simulate(setup: Setup, boundary, method: str, t_end: float | None = 0.25, steps: int | None = None,
@@ -409,8 +413,8 @@ def run_setup(setup: Setup, t_end=0.25, steps=None, tables="generic", echo=print
     """Both methods on one setup: [sphprep result, planes-only result]."""
     scene = make_scene(setup)
     tab, scope = make_tables(scene, setup.h, tables)
-    exact = sphprep.Boundary(scene, tab)
-    planes = sphprep.Boundary(scene, blocks=PlanesOnlyBlocks(exact.blocks, scene))
+    exact = boundary_for(scene, tab)
+    planes = Boundary(scene, PlanesOnlyBlocks(exact.blocks, scene))
     out = []
     for method, b in ((f"sphprep ({scope} tables)", exact), ("planes only", planes)):
         r = simulate(setup, b, method, t_end=t_end, steps=steps, classify_with=exact, echo=echo)

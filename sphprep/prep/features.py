@@ -1,6 +1,6 @@
-"""Facets, shared edges, shared vertices and the support-radius warnings of a clean mesh (DESIGN §2, §5).
+"""Facets, shared edges, shared vertices and the support-radius warnings of a clean mesh (docs/method.md §2, §5).
 
-Input is an oriented mesh from ``sphprep.mesh`` (face normals into the fluid)
+Input is an oriented mesh from ``sphprep.prep.mesh`` (face normals into the fluid)
 and its half-edge topology; everything is vectorised over faces and edges.
 
 - A facet is a maximal edge-connected set of faces whose neighbouring normals
@@ -28,7 +28,7 @@ from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .mesh import Topology, format_point
+from sphprep.prep.mesh import Topology, format_point
 
 #: Default coplanar tolerance (degrees) between neighbouring face normals of a facet.
 #: Measured on ../shared/meshes: round-off in flat regions (float32 STL, 6-digit OBJ text)
@@ -334,7 +334,7 @@ def ray_triangle(origin, direction, v0, v1, v2):
     return np.where(hit, t, np.inf)
 
 
-def segment_distance(p0, p1, q0, q1):
+def segment_segment_distance(p0, p1, q0, q1):
     """Distance between segments p0p1 and q0q1, vectorised over rows (clamped closest points)."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
     a = np.einsum("ij,ij->i", d1, d1)
@@ -516,7 +516,7 @@ def close_edges(edge_points, edge_vertices, h, budget: int = 5_000_000):
         lower = v - half[i] - half[j]
         need = (v >= h) | (lower <= v.min())
         d = v.copy()
-        d[need] = segment_distance(edge_points[i[need], 0], edge_points[i[need], 1],
+        d[need] = segment_segment_distance(edge_points[i[need], 0], edge_points[i[need], 1],
                                    edge_points[j[need], 0], edge_points[j[need], 1])
         close = d < h
         if exact_count:
@@ -529,7 +529,7 @@ def close_edges(edge_points, edge_vertices, h, budget: int = 5_000_000):
 
 
 def support_warnings(vertices, faces, features: Features, open_edges, h: float) -> list[str]:
-    """What the evaluator handles only approximately at support radius h (DESIGN §5); one line each.
+    """What the evaluator handles only approximately at support radius h (docs/method.md §5); one line each.
 
     Rules: thin walls (see :func:`thin_walls`); shared edges closer than h that
     share no vertex; facets with area below (h/2)^2 (curved or finely
@@ -544,7 +544,7 @@ def support_warnings(vertices, faces, features: Features, open_edges, h: float) 
         out.append(
             f"thin walls: {len(thin)} facets have another sheet of the surface less than h = {h:g} behind them "
             f"(thinnest {thickness[k]:.4g} = {thickness[k] / h:.3g} h, facet {k} at {format_point(where[k])}); "
-            "the evaluator is not exact where the sphere reaches a second sheet (DESIGN §5)")
+            "the evaluator is not exact where the sphere reaches a second sheet (docs/method.md §5)")
     count, exact, closest, (a, b) = close_edges(features.edge_points, features.edge_vertices, h)
     if count > 0 or (not exact and np.isfinite(closest)):
         how_many = f"{count}" if exact else f"at least {max(count, 1)} (not all enumerated)"
@@ -560,11 +560,11 @@ def support_warnings(vertices, faces, features: Features, open_edges, h: float) 
         out.append(
             f"small facets: {len(small)} of {n_facets} facets have area below (h/2)^2 = {small_limit:.4g} "
             f"(smallest {features.facet_area[k]:.4g}, facet {k}); a curved or finely tessellated surface: many "
-            "vertices inside one sphere, each needing its own residual table (DESIGN §5)")
+            "vertices inside one sphere, each needing its own residual table (docs/method.md §5)")
     if len(open_edges):
         length = np.linalg.norm(vertices[open_edges[:, 0]] - vertices[open_edges[:, 1]], axis=1)
         k = int(np.argmax(length))
         out.append(
             f"open edges: {len(open_edges)} boundary edges (longest {length[k]:.4g} at "
-            f"{format_point(vertices[open_edges[k]].mean(axis=0))}) are outside the model at any h (DESIGN §5)")
+            f"{format_point(vertices[open_edges[k]].mean(axis=0))}) are outside the model at any h (docs/method.md §5)")
     return out

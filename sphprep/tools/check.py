@@ -4,7 +4,7 @@ This module owns the suite's case geometry (built here in code, in units of the 
 h), the particle sets and fine paths through each case's critical points, the pass criteria, and
 the report rows. Every case is evaluated through the public evaluator (:class:`sphprep.Boundary`)
 with tables baked for the case's scene and with the shipped generic tables, and compared with the
-exact per-triangle reference (:mod:`sphprep.reference`).
+exact per-triangle reference (:mod:`sphprep.exact.reference`).
 
 Pass criteria of a row (E = the largest max error the row's tables recorded at bake, G the
 largest recorded gradient error, both in units of h; R = a rounding allowance for world
@@ -16,7 +16,7 @@ coordinates far from the origin, 16 eps max|x| / h):
 - *continuity*: along paths sampled every PATH_STEP h, every step's change of gamma exceeds the
   reference's own change over the same step by at most 2 E + R (exact cases); the largest such
   excess is the row's ``max_jump`` (the continuity figure). For cases labelled
-  "approximate by design" (outside the model, DESIGN §5, or outside what generic tables carry)
+  "approximate by design" (outside the model, docs/method.md §5, or outside what generic tables carry)
   the error e = gamma - gamma_ref must not jump: |delta e| over a step <= 2 max(|delta e| over
   the neighbouring steps) + 2 E + R, and the accuracy is reported, not gated;
 - *gradient*: the evaluator's gradient matches central finite differences of its own gamma
@@ -39,7 +39,17 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import SphprepError
+import trimesh
+from scipy.spatial import cKDTree
+
+from sphprep.bake import bake_tables
+from sphprep.errors import SphprepError
+from sphprep.exact.kernels import get as get_kernel
+from sphprep.exact.reference import Reference
+from sphprep.facade import boundary_for, default_tables
+from sphprep.geometry import wedge_distances
+from sphprep.prep.scene import prepare_mesh
+from sphprep.tools.scenes import box, l_prism
 
 #: accuracy gate: measured error <= ERROR_FACTOR x the tables' recorded max error (+ rounding)
 ERROR_FACTOR = 3.0
@@ -118,8 +128,6 @@ def prism_mesh(poly, length: float) -> tuple[np.ndarray, np.ndarray]:
 
 def hull_mesh(points) -> tuple[np.ndarray, np.ndarray]:
     """Convex hull of ``points`` as a closed mesh with outward normals."""
-    import trimesh
-
     m = trimesh.convex.convex_hull(np.asarray(points, float))
     return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
 
@@ -132,8 +140,6 @@ def box_corners(size, center=(0.0, 0.0, 0.0)) -> np.ndarray:
 
 def box_mesh(size, center=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned box (12 triangles), normals outward (the standard scenes' builder)."""
-    from .scenes import box
-
     m = box(tuple(float(s) for s in size), tuple(float(c) for c in center))
     return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
 
@@ -225,7 +231,7 @@ class Case:
     check, fine paths through its critical points, and what it is meant to show.
 
     ``approximate``: empty for a case the method is exact on (up to table error); else the reason
-    it is outside the model (DESIGN §5) and only the stability criteria gate it.
+    it is outside the model (docs/method.md §5) and only the stability criteria gate it.
     ``extra_points(scene, tables, h)`` may add particles placed on the tables' own grid nodes.
     """
 
@@ -358,8 +364,6 @@ def _grid_node_points(feature_points, rng_seed=0, max_nodes=400):
     a seeded subset of at most ``max_nodes`` per table."""
 
     def extra(scene, tables, h):
-        from .lookup import wedge_distances
-
         rng = np.random.default_rng(rng_seed)
         pts = []
         fpos, _ = feature_points["face"]
@@ -479,7 +483,7 @@ def penetration_cases(h: float) -> list[Case]:
     out.append(Case("penetration/thin-plate-rim", "penetration", "around the rim of a plate of thickness h/3",
                     V * h, F, "outside", h, pts, paths,
                     approximate="approximate by design: both sheets of a wall thinner than h meet at its rim "
-                                "inside one support (DESIGN §5)"))
+                                "inside one support (docs/method.md §5)"))
     return out
 
 
@@ -509,8 +513,6 @@ def valence_cases(h: float) -> list[Case]:
             out.append(Case(f"valence/apex-{n_sides}-{kind}", "valence",
                             f"{kind} apex of a {n_sides}-sided pyramid ({'obstacle' if fluid == 'outside' else 'container'})",
                             V * h, F, fluid, h, pts, paths))
-    from .scenes import l_prism
-
     m = l_prism(2.0, 4.0, 3.0)
     V, F = np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
     apex = np.array([2.0, 2.0, 3.0]) * h
@@ -689,8 +691,6 @@ def _missing_residuals(scene, blocks, points, h) -> int:
     miss = np.flatnonzero(sup <= 0)
     if len(miss) == 0 or len(points) == 0:
         return 0
-    from scipy.spatial import cKDTree
-
     d, _ = cKDTree(points).query(V[miss], k=1)
     return int(np.count_nonzero(d < 2.0 * h))
 
@@ -701,22 +701,18 @@ class SuiteRunner:
 
     def __init__(self, kernel: str = "poly6", progress: Callable[[str], None] | None = None,
                  make_boundary: Callable | None = None):
-        from .kernels import get as get_kernel
-
         self.kernel = get_kernel(kernel).name
         self.progress = progress
-        # make_boundary(scene, tables) -> Boundary; the default is sphprep.Boundary (tests inject faults)
+        # make_boundary(scene, tables) -> Boundary; the default is sphprep.boundary_for (tests inject faults)
         self.make_boundary = make_boundary
         self._generic = {}
 
     def _tables(self, scope, scene, h):
-        import sphprep
-
         if scope == "scene":
-            return sphprep.bake_tables(h, self.kernel, scene=scene)
+            return bake_tables(h, self.kernel, scene=scene)
         key = float(h)
         if key not in self._generic:
-            self._generic[key] = sphprep.default_tables(self.kernel, h=h)
+            self._generic[key] = default_tables(self.kernel, h=h)
         return self._generic[key]
 
     def run(self, cases, scopes=SCOPES) -> list[Row]:
@@ -728,12 +724,9 @@ class SuiteRunner:
 
     def run_case(self, case: Case, scopes=SCOPES) -> list[Row]:
         """One row per scope for ``case``; never raises for a failing evaluation (the row says so)."""
-        import sphprep
-        from .reference import Reference
-
         t0 = time.perf_counter()
         try:
-            scene = sphprep.prepare_mesh((case.vertices, case.faces), fluid=case.fluid, h=case.h)
+            scene = prepare_mesh((case.vertices, case.faces), fluid=case.fluid, h=case.h)
             ref = Reference(scene.vertices, scene.faces, case.h, self.kernel)
         except Exception as exc:  # the case geometry itself was refused: report, do not stop the suite
             return [Row(f"{case.name} [{s}]", False, math.nan, math.nan, math.nan, math.nan,
@@ -753,15 +746,13 @@ class SuiteRunner:
         return rows
 
     def _run(self, case: Case, scope: str, scene, ref) -> Row:
-        import sphprep
-
         h = case.h
         tables = self._tables(scope, scene, h)
         with warnings.catch_warnings():
             # the evaluator warns about vertices the generic tables carry no residual for; the row's
             # note says the same (and the row is labelled approximate there)
             warnings.simplefilter("ignore", UserWarning)
-            boundary = (self.make_boundary or sphprep.Boundary)(scene, tables)
+            boundary = (self.make_boundary or boundary_for)(scene, tables)
         E, G = _table_errors(tables)
         X = np.asarray(case.points, float)
         if case.extra_points is not None:
@@ -773,7 +764,7 @@ class SuiteRunner:
         missing = _missing_residuals(scene, boundary.blocks, allpts, h)
         if missing and not approx:
             approx = (f"approximate by design: these {scope} tables carry no vertex residual for {missing} "
-                      "non-orthogonal vertex(es) here (DESIGN §3; bake scene tables)")
+                      "non-orthogonal vertex(es) here (docs/method.md §3; bake scene tables)")
         failures = []
 
         # particles: value, gradient, range, accuracy

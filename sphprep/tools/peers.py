@@ -1,7 +1,7 @@
 """The boundary methods ``sphprep bench`` compares, behind one small interface (:class:`Method`).
 
 Every method answers the same question, gamma(x) = the fluid fraction of the kernel support
-of a particle at x (DESIGN §1), for the same particles:
+of a particle at x (docs/method.md §1), for the same particles:
 
 - ``sphprep-scene`` / ``sphprep-generic``: the sphprep evaluator (Algorithm 1) over scene-baked
   or generic tables (:class:`SphprepTables`);
@@ -34,9 +34,16 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import SphprepError
-from .index import CellGrid, closest_point_region, triangle_distance
-from .kernels import get as get_kernel
+from sphprep.bake import bake_tables
+from sphprep.errors import SphprepError
+from sphprep.exact.integrals import S1, ExactBlocks
+from sphprep.exact.kernels import get as get_kernel
+from sphprep.exact.reference import Reference
+from sphprep.facade import boundary_for, default_tables
+from sphprep.geometry import angle_weighted_normals, directed_edge_twins, edge_pseudonormals, face_unit_normals
+from sphprep.runtime.evaluator import Boundary
+from sphprep.runtime.index import CellGrid, closest_point_region, triangle_distance
+from sphprep.scene_file import is_container
 
 #: The method ids of the bench, in report order.
 METHOD_IDS = ("sphprep-scene", "sphprep-generic", "alg1-exact", "exact-reference", "planes-only",
@@ -82,23 +89,11 @@ class SurfaceQuery:
         F = np.asarray(faces, np.int64)
         self.h = float(h)
         self.tri = tri = V[F]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        self.face_normal = n / np.linalg.norm(n, axis=1, keepdims=True)
-        # edge pseudo-normals: this face's normal plus the normal of the face across each edge
-        nV = len(V)
-        src, dst = F.reshape(-1), np.roll(F, -1, axis=1).reshape(-1)
-        key = src * nV + dst
-        order = np.argsort(key)
-        pos = np.minimum(np.searchsorted(key[order], dst * nV + src), len(key) - 1)
-        found = key[order][pos] == dst * nV + src
-        across = np.where(found, order[pos] // 3, np.repeat(np.arange(len(F)), 3))
-        self.edge_pn = (np.repeat(self.face_normal, 3, axis=0) + self.face_normal[across]).reshape(-1, 3, 3)
-        # vertex pseudo-normals: incident face normals weighted by the corner angle
-        e_out = np.roll(tri, -1, axis=1) - tri
-        e_in = np.roll(tri, 1, axis=1) - tri
-        ang = np.arctan2(np.linalg.norm(np.cross(e_out, e_in), axis=2), np.einsum("fik,fik->fi", e_out, e_in))
-        contrib = (ang[:, :, None] * self.face_normal[:, None, :]).reshape(-1, 3)
-        self.vertex_pn = np.stack([np.bincount(F.reshape(-1), contrib[:, j], minlength=nV) for j in range(3)], axis=1)
+        self.face_normal = face_unit_normals(V, F)
+        # edge and angle-weighted vertex pseudo-normals (the same ones the scene file stores)
+        twin, _ = directed_edge_twins(F, len(V))
+        self.edge_pn = edge_pseudonormals(self.face_normal, twin)
+        self.vertex_pn = angle_weighted_normals(V, F, self.face_normal)
         self.faces = F
         grid = CellGrid(V.min(axis=0), V.max(axis=0), 0.5 * self.h, pad=2.0 * self.h)
         grid.register("triangles", tri.min(axis=1), tri.max(axis=1),
@@ -162,7 +157,7 @@ class SurfaceQuery:
 
 def surface_query(scene, h: float) -> SurfaceQuery:
     """A :class:`SurfaceQuery` for a prepared Scene (container when its signed volume is negative)."""
-    return SurfaceQuery(scene.vertices, scene.faces, h, outside_solid=float(getattr(scene, "signed_volume", 1.0)) < 0)
+    return SurfaceQuery(scene.vertices, scene.faces, h, outside_solid=is_container(scene.signed_volume))
 
 
 # ------------------------------------------------------------------------------------------
@@ -201,13 +196,11 @@ class Method:
 
 
 class ExactReference(Method):
-    """The exact per-triangle reference (``sphprep.reference.Reference``): the semi-analytic peer."""
+    """The exact per-triangle reference (``sphprep.exact.reference.Reference``): the semi-analytic peer."""
 
     method = "exact-reference"
 
     def setup(self, scene, h, kernel):
-        from .reference import Reference
-
         self.ref = Reference(scene.vertices, scene.faces, h, kernel)
 
     def gamma(self, points):
@@ -219,29 +212,25 @@ class SphprepTables(Method):
 
     Generic tables with neither ``tol`` nor ``resolution`` are the shipped ones
     (``default_tables``); otherwise they are baked with ``bake_tables(h, kernel, scene=...,
-    tol=tol, resolution=resolution)``.  ``interpolation``: "linear" or "cubic".  ``shared``: a dict
-    through which settings that differ only in interpolation reuse one bake (each reports its
-    time in ``setup_seconds``).
+    tol=tol, resolution=resolution)``.  ``shared``: a dict through which settings reuse one bake
+    (each reports its time in ``setup_seconds``).
     """
 
-    def __init__(self, scope: str = "scene", interpolation: str = "cubic", tol: float | None = None,
+    def __init__(self, scope: str = "scene", tol: float | None = None,
                  resolution=None, setting: str | None = None, shared: dict | None = None):
         if scope not in ("scene", "generic"):
             raise SphprepError(f"table scope must be 'scene' or 'generic', not {scope!r}")
         self.method = f"sphprep-{scope}"
-        self.scope, self.interpolation, self.tol, self.resolution = scope, interpolation, tol, resolution
+        self.scope, self.tol, self.resolution = scope, tol, resolution
         self.shared = {} if shared is None else shared
         if setting is None:
             shipped = scope == "generic" and tol is None and resolution is None
             setting = "shipped" if shipped else " ".join(
                 x for x in (f"tol={tol:g}" if tol else "", f"res={resolution}" if resolution else "") if x) or "default"
-            setting += f" {interpolation}"
+            setting += " cubic"
         super().__init__(setting)
 
     def setup(self, scene, h, kernel):
-        from .evaluator import Boundary
-        from .tables import bake_tables, default_tables
-
         key = ("tables", self.scope, id(scene), float(h), kernel, self.tol, str(self.resolution))
         t0 = time.perf_counter()
         if key not in self.shared:
@@ -253,8 +242,8 @@ class SphprepTables(Method):
             self.shared[key] = (tables, time.perf_counter() - t0)
         tables, build_seconds = self.shared[key]
         t1 = time.perf_counter()
-        self.tables = tables.with_interpolation(self.interpolation)
-        self.boundary = Boundary(scene, self.tables)
+        self.tables = tables
+        self.boundary = boundary_for(scene, self.tables)
         self.setup_seconds = build_seconds + (time.perf_counter() - t1)
         self.info = {"tables": len(self.tables.entries), "left_out": len(getattr(self.tables, "left_out", []) or [])}
 
@@ -271,10 +260,7 @@ class Alg1Exact(Method):
     method = "alg1-exact"
 
     def setup(self, scene, h, kernel):
-        from .evaluator import Boundary
-        from .integrals import ExactBlocks
-
-        self.boundary = Boundary(scene, blocks=ExactBlocks(scene, kernel, h))
+        self.boundary = Boundary(scene, ExactBlocks(scene, kernel, h))
 
     def gamma(self, points):
         return self.boundary.gamma(_points(points))
@@ -287,8 +273,6 @@ class PlanesOnly(Method):
     method = "planes-only"
 
     def setup(self, scene, h, kernel):
-        from .integrals import S1
-
         self._S1 = S1
         self.h, self.kernel = float(h), kernel
         self.query = surface_query(scene, h)
@@ -491,8 +475,6 @@ class GridMap(Method):
     _STATE = ("h", "s", "lo", "shape", "nb", "table", "values", "outside", "info")
 
     def _build(self, scene, h, kernel):
-        from .reference import Reference
-
         self.h = float(h)
         s = self.spacing_h * self.h
         B = self.BLOCK
@@ -504,7 +486,7 @@ class GridMap(Method):
         self.shape = nb * B
         self.s = s
         query = surface_query(scene, h)
-        self.outside = 0.0 if float(getattr(scene, "signed_volume", 1.0)) < 0 else 1.0  # gamma beyond the grid
+        self.outside = 0.0 if is_container(scene.signed_volume) else 1.0  # gamma beyond the grid
         ref = Reference(scene.vertices, scene.faces, h, kernel)
         # classify every node block by block (blocks in x-major order of the block table)
         table = np.empty(int(np.prod(nb)), np.int32)

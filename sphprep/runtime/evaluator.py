@@ -1,10 +1,12 @@
 """Runtime evaluator: Algorithm 1 of Fujisawa & Miura (2015) for arrays of particles.
 
 This is the module a solver author reads and ports. It depends on numpy, on the grid index
-(``index.py``, numpy/scipy) and on the scene and table data through a *Blocks* provider
-(``plane``, ``edge``, ``cone``, ``vertex_support``; see docs/architecture.md).
+(``runtime/index.py``) and on the scene and table data through a *Blocks* provider
+(``plane``, ``edge``, ``cone``, ``vertex_support``: the :class:`Blocks`
+protocol). The scene supplies its vertex cones ready made (``vertex_rays``,
+``vertex_sector_angle``); the policy of which tables to use lives in ``sphprep.boundary_for``.
 
-Algorithm 1, line by line, in the order-independent form of DESIGN §4
+Algorithm 1, line by line, in the order-independent form of docs/method.md §4
 ------------------------------------------------------------------------
 For a particle x with support radius h a feature (facet polygon, shared-edge segment) is
 *active* when its distance from x is below h. With ``S1(d)`` the plane table, ``S2(beta, d_i, d_j)``
@@ -20,10 +22,10 @@ the edge table and b_p the number of active convex edges on facet p:
 5. Every shared vertex v whose residual reaches x adds ``C_v(x) = |cone_v|(x) - core_v(x)``:
    the table value of the vertex's own infinite cone minus this same sum (steps 2-4) taken over
    the cone's own sectors and rays. Formed here, not tabulated, so that its jumps cancel the
-   core's jumps exactly (DESIGN §3). C_v is 0 when none of the cone's features is active.
+   core's jumps exactly (docs/method.md §3). C_v is 0 when none of the cone's features is active.
 6. ``gamma = 1 - gamma'``, clamped to [0, 1].
 
-Rules for what the paper does not cover (DESIGN §5), documented in README:
+Rules for what the paper does not cover (docs/method.md §5), documented in README:
 
 - *Second sheets (thin walls, slabs, fins, narrow gaps).* The active facets split into
   *sheets*: groups connected through active shared edges. With non-crossing sheets the
@@ -42,18 +44,50 @@ from the same tables (their interpolants are differentiable), and ``grad gamma =
 """
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .errors import SphprepError
-from .index import CellGrid, ray_distance, sector_distance, segment_distance, triangle_distance
+from sphprep.errors import SphprepError
+from sphprep.runtime.index import CellGrid, point_segment_distance, ray_distance, sector_distance, triangle_distance
+from sphprep.runtime.lookup import TableBlocks
+from sphprep.scene_file import is_container
+from sphprep.tables_file import Tables
 
 #: Particles are processed in chunks of this many, so memory stays bounded for any N.
 CHUNK = 65536
 
 #: Cell classes of the index (see Boundary._classify_cells).
 EMPTY, PLANE, GENERAL = 0, 1, 2
+
+
+# the Blocks protocol: what the evaluator asks of a provider (implemented by runtime.lookup.TableBlocks,
+# exact.integrals.ExactBlocks and exact.integrals.ExactConesFor; structural, so they need not import it)
+@runtime_checkable
+class Blocks(Protocol):
+    """A provider bound to one scene, one kernel and one support radius h."""
+
+    kernel: str
+    h: float
+    #: (S,) radius around each shared vertex beyond which C_v = 0; 0 where the provider has no
+    #: residual for that vertex (the evaluator then omits C_v)
+    vertex_support: np.ndarray
+
+    def plane(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S1, dS1/dd) at signed distances d."""
+        ...
+
+    def edge(self, edge_ids: np.ndarray, d1: np.ndarray,
+             d2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(S2, dS2/dd1, dS2/dd2) of scene edges ``edge_ids`` at plane distances d1, d2."""
+        ...
+
+    def cone(self, vertex_ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(|cone_v|, gradient (n, 3)) of shared vertices ``vertex_ids`` at points (n, 3)."""
+        ...
 
 
 @dataclass
@@ -276,108 +310,28 @@ def _cone_core_flat(px, pair, k_local, prev_local, apex, r_k, r_next, n_k, n_pre
     return side, grad, active, flip
 
 
-def cone_core(points, apex, rays, normals, convex, betas, h, plane, wedge):
-    """The evaluator's own plane+edge sum (steps 2-4 and the sheet rule) for one infinite cone.
-
-    ``rays`` (k,3) unit edge directions in cyclic order, ``normals`` (k,3) the fluid normal of the
-    face between rays[m] and rays[m+1], ``convex`` (k,) edge types, ``betas`` (k,) their beta
-    (for the caller's ``wedge``). ``plane(d) -> (S1, dS1)``; ``wedge(k, d1, d2) -> (S2, dS2/dd1,
-    dS2/dd2)`` with ``k`` an int array of cone edge indices. Returns (value (N,), gradient (N,3)),
-    the approximation of |cone| that the core gives; the vertex residual is ``|cone| - value``
-    where some cone feature is active and 0 elsewhere (see :func:`cone_core_active`).
-    Used by the table baker to measure residual supports, and by tests.
-    """
-    value, grad, _ = cone_core_active(points, apex, rays, normals, convex, h, plane, wedge)
-    return value, grad
-
-
-def cone_core_active(points, apex, rays, normals, convex, h, plane, wedge):
-    """:func:`cone_core` plus the per-point flag "some cone feature is active"."""
-    x = np.asarray(points, float).reshape(-1, 3)
-    rays = np.asarray(rays, float)
-    normals = np.asarray(normals, float)
-    k = len(rays)
-    n = len(x)
-    pair = np.repeat(np.arange(n), k)
-    kk = np.tile(np.arange(k), n)
-    nxt = (kk + 1) % k
-    prv = (kk - 1) % k
-    angle = _sector_angles(rays, normals)
-    side, grad, active, flip = _cone_core_flat(
-        x[pair], pair, kk, prv, np.asarray(apex, float)[None, :], rays[kk], rays[nxt], normals[kk],
-        normals[prv], angle[kk], np.asarray(convex, bool)[kk], n, k, h, plane, kk, wedge, True)
-    value = np.where(flip, 1.0 - side, side)
-    grad = np.where(flip[:, None], -grad, grad)
-    return value, grad, active
-
-
-def _sector_angles(rays, normals):
-    """Angle swept from ray m to ray m+1 counter-clockwise about normal m, in (0, 2 pi]."""
-    nxt = np.roll(rays, -1, axis=0)
-    ang = np.arctan2(_dot(np.cross(rays, nxt), normals), _dot(rays, nxt)) % (2 * np.pi)
-    return np.where(ang <= 1e-12, 2 * np.pi, ang)
-
-
 # ------------------------------------------------------------------------------------------
 class Boundary:
     """Gamma (fluid fraction of the kernel support) for particles near a prepared scene.
 
-    ``Boundary(scene, tables=None)``: with no tables the shipped generic tables for the kernel
-    and h are used. Generic tables carry vertex residuals only for orthogonal corners and
-    saddles; for the scene's other vertices the cone is integrated exactly at run time
-    (``exact_cones=True``, the default: exact and continuous, slower within 2h of them) or left
-    out (``exact_cones=False``: up to ~0.5 off near them, with a warning). ``blocks=`` may give
-    any Blocks provider instead (e.g. ``integrals.ExactBlocks`` for exact blocks throughout).
+    ``Boundary(scene, tables_or_blocks)``: ``scene`` is a scene (``sphprep.load_scene``, or the
+    runtime's own ``sphprep.scene_file.read_scene``), the second argument either baked
+    :class:`~sphprep.tables_file.Tables` (read through :class:`TableBlocks`) or any provider of the
+    :class:`Blocks` protocol (e.g. ``sphprep.exact.integrals.ExactBlocks``).
+    Which tables to use, and the exact cones for vertices generic tables do not cover, are the
+    facade's choice: ``sphprep.boundary_for(scene)`` is the one-call entry.
     """
 
-    def __init__(self, scene, tables=None, *, h: float | None = None, kernel: str | None = None,
-                 blocks=None, threads: int | None = None, exact_cones: bool = True):
-        import os
-
+    def __init__(self, scene: Any, tables_or_blocks: Tables | Blocks, *, threads: int | None = None):
         self.threads = int(threads) if threads else min(os.cpu_count() or 1, 4)
-        if blocks is None:
-            from .lookup import TableBlocks
-            from .tables import check_compatible, default_tables
-
-            if tables is None:
-                hh = h if h is not None else getattr(scene, "h", None)
-                if hh is None:
-                    raise SphprepError("no support radius: give h= (or prepare the scene with --h)")
-                tables = default_tables(kernel or "poly6", h=hh)
-            if kernel is not None and str(kernel).lower() != tables.kernel:
-                raise SphprepError(f"the tables were baked for the {tables.kernel} kernel, not {kernel}; "
-                                   f"bake tables for {kernel} (sphprep tables --kernel {kernel})")
-            if h is not None and not np.isclose(float(h), float(tables.h), rtol=1e-9):
-                raise SphprepError(f"the tables are set for h = {tables.h:g}, not h = {h:g}; use tables for "
-                                   f"the same h (tables.with_h or default_tables(kernel, h={h:g}))")
-            check_compatible(scene, tables)
-            blocks = TableBlocks(scene, tables)
-            uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
-            self.exact_cone_vertices = 0
-            if tables.scope == "generic" and uncovered and exact_cones:
-                # generic tables know only orthogonal corners: the other vertices' cones are
-                # integrated exactly at run time (slower near them; bake scene tables for speed)
-                from .integrals import ExactConesFor
-
-                blocks = ExactConesFor(blocks, scene)
-                self.exact_cone_vertices = int(np.count_nonzero(blocks.exact_vertices))
-                uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
-            if tables.scope == "generic" and uncovered:
-                import warnings
-
-                warnings.warn(
-                    f"{uncovered} of {len(blocks.vertex_support)} shared vertices have no residual (the generic "
-                    "tables cover only orthogonal corners and saddles"
-                    + (", and exact cones were turned off" if not exact_cones else
-                       "; these cones are not planar") +
-                    "): within about 1.5 h of them gamma can be off by up to ~0.5; bake scene tables "
-                    "(sphprep tables --scene) for exact results", stacklevel=2)
-            self.uncovered_vertices = uncovered
+        blocks = TableBlocks(scene, tables_or_blocks) if isinstance(tables_or_blocks, Tables) else tables_or_blocks
         self.blocks = blocks
-        if not hasattr(self, "uncovered_vertices"):
-            self.uncovered_vertices = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
+        self.tables = tables_or_blocks if isinstance(tables_or_blocks, Tables) else getattr(blocks, "tables", None)
+        support = np.asarray(blocks.vertex_support)
+        self.uncovered_vertices = int(np.count_nonzero(support <= 0))
+        self.exact_cone_vertices = int(np.count_nonzero(getattr(blocks, "exact_vertices", ())))
         self.h = float(blocks.h)
-        self.kernel = getattr(blocks, "kernel", kernel)
+        self.kernel = blocks.kernel
         self.scene = scene
         self._rotation = np.eye(3)
         self._translation = np.zeros(3)
@@ -411,15 +365,13 @@ class Boundary:
         local = np.arange(len(vf)) - offs[owner]
         nxt = offs[owner] + (local + 1) % np.maximum(val[owner], 1)
         prv = offs[owner] + (local - 1) % np.maximum(val[owner], 1)
-        # ray k: the line of facets f_{k-1} and f_k through the vertex, away from it
-        from .lookup import vertex_rays
-
-        rays = vertex_rays(sc)
+        # ray k (the line of facets f_{k-1} and f_k through the vertex) and the sector angle of
+        # facet f_k come with the scene file
+        rays = np.asarray(sc.vertex_rays, float).reshape(-1, 3)
         nk = self._fn[vf]
-        nxt_ray = rays[nxt]
-        ang = np.arctan2(_dot(np.cross(rays, nxt_ray), nk), _dot(rays, nxt_ray)) % (2 * np.pi)
         self._cone = {"owner": owner, "local": local, "prev": prv, "next": nxt, "ray": rays,
-                      "normal": nk, "normal_prev": self._fn[vf[prv]], "angle": np.where(ang <= 1e-12, 2 * np.pi, ang),
+                      "normal": nk, "normal_prev": self._fn[vf[prv]],
+                      "angle": np.asarray(sc.vertex_sector_angle, float),
                       "edge": ve, "convex": self._edge_convex[ve] if len(ve) else np.zeros(0, bool),
                       "valence": val}
         self._vmax = int(val.max()) if len(val) else 0
@@ -433,13 +385,13 @@ class Boundary:
                       lambda p, i: triangle_distance(p, tri[i, 0], tri[i, 1], tri[i, 2]), h)
         E = self._edge_pts
         grid.register("edges", E.min(axis=1), E.max(axis=1),
-                      lambda p, i: segment_distance(p, E[i, 0], E[i, 1]), h)
+                      lambda p, i: point_segment_distance(p, E[i, 0], E[i, 1]), h)
         has = np.flatnonzero(support > 0)
         self._vertices_with_residual = has
         vp_has = self._vpos[has]
         grid.register("vertices", vp_has, vp_has,
                       lambda p, i: np.linalg.norm(p - vp_has[i], axis=1), support[has])
-        outside = 1 if float(getattr(sc, "signed_volume", 1.0)) < 0 else 0
+        outside = 1 if is_container(sc.signed_volume) else 0
         grid.build_far_indicator(tri, h, outside)
         self.grid = grid
         self._classify_cells()
@@ -531,8 +483,6 @@ class Boundary:
         starts = range(0, n, CHUNK)
         if self.threads > 1 and n > CHUNK:
             # numpy releases the GIL in its array kernels, so chunks overlap on several cores
-            from concurrent.futures import ThreadPoolExecutor
-
             with ThreadPoolExecutor(self.threads) as pool:
                 list(pool.map(run, starts))
         else:
@@ -613,7 +563,7 @@ class Boundary:
         row, e = grid.candidates("edges", cells)
         if len(row):
             E = self._edge_pts
-            de = segment_distance(x[row], E[e, 0], E[e, 1])
+            de = point_segment_distance(x[row], E[e, 0], E[e, 1])
             keep = de < h
             row, e, de = row[keep], e[keep], de[keep]
             fa, fb = self._edge_facets[e, 0], self._edge_facets[e, 1]

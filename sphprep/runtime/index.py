@@ -1,11 +1,11 @@
 """Spatial index for the evaluator: a uniform grid of cells, features registered by distance,
 vectorised point-feature distances, and the solid indicator of points far from the surface.
 
-numpy/scipy only (no trimesh), so that the runtime evaluator stays portable.
+numpy only, so that the runtime evaluator stays portable.
 
 - :class:`CellGrid` maps points to cells (cell size ``h/2``) and holds, per cell, CSR lists of
   the triangles, shared edges and vertex residuals that can be active for a point in that cell.
-- :func:`triangle_distance`, :func:`segment_distance`, :func:`ray_distance` and
+- :func:`triangle_distance`, :func:`point_segment_distance`, :func:`ray_distance` and
   :func:`sector_distance` are exact, vectorised over pairs.
 - :meth:`CellGrid.far_indicator` answers "is this point inside the solid?" for a point whose
   ball of radius h touches no surface: such a point lies in the same region as its nearest grid
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import SphprepError
+from sphprep.errors import SphprepError
 
 #: The dense node grid is refused beyond this many nodes (memory guard).
 MAX_GRID_NODES = 40_000_000
@@ -71,7 +71,7 @@ def triangle_distance(p, a, b, c):
     return np.linalg.norm(p - q, axis=1)
 
 
-def segment_distance(p, a, b):
+def point_segment_distance(p, a, b):
     """Distance from points p to segments [a, b]; arrays (n, 3)."""
     ab = b - a
     L2 = _dot(ab, ab)
@@ -123,6 +123,43 @@ def winding_number(points, tri):
                + np.einsum("ptk,ptk->pt", b, c) * la + np.einsum("ptk,ptk->pt", c, a) * lb)
         out += 2.0 * np.arctan2(num, den).sum(axis=1)
     return out / (4.0 * np.pi)
+
+
+def label_regions(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """6-connected regions of a boolean grid: (labels, first) with labels 1..n in the order of each
+    region's first node (C order) and 0 off the mask, and ``first`` the flat index of that node.
+
+    Min-label propagation along each axis plus pointer jumping: every node's label is the smallest
+    flat index in its region once nothing changes.
+    """
+    shape = mask.shape
+    flat = mask.ravel()
+    idx = np.flatnonzero(flat)
+    lab = np.arange(flat.size, dtype=np.int64)
+    strides = [int(np.prod(shape[m + 1:])) for m in range(len(shape))]
+    links = []
+    for m, stride in enumerate(strides):
+        grid = np.arange(flat.size).reshape(shape)
+        a = grid[(slice(None),) * m + (slice(0, shape[m] - 1),)].ravel()
+        a = a[flat[a] & flat[a + stride]]
+        links.append((a, a + stride))
+    while True:
+        before = lab[idx].copy()
+        for a, b in links:  # within one axis every node is at most once an `a` and once a `b`
+            low = np.minimum(lab[a], lab[b])
+            lab[a] = np.minimum(lab[a], low)
+            lab[b] = np.minimum(lab[b], low)
+        while True:  # pointer jumping
+            jumped = lab[lab[idx]]
+            if np.array_equal(jumped, lab[idx]):
+                break
+            lab[idx] = jumped
+        if np.array_equal(before, lab[idx]):
+            break
+    first, dense = np.unique(lab[idx], return_inverse=True)
+    labels = np.zeros(flat.size, np.int64)
+    labels[idx] = dense + 1
+    return labels.reshape(shape), first
 
 
 def expand_csr(offsets, items, keys):
@@ -228,8 +265,6 @@ class CellGrid:
         A point whose ball of radius h touches no surface lies in the same region as its
         nearest node (closer than half a cell diagonal), and that node is one of these.
         """
-        from scipy import ndimage
-
         node_shape = tuple(self.shape + 1)
         n_nodes = int(np.prod(node_shape))
         clearance = h - 0.5 * np.sqrt(3.0) * self.cell
@@ -249,12 +284,12 @@ class CellGrid:
                 hit = row[dist < clearance]
                 near[start + np.unique(hit)] = True
         far = ~near.reshape(node_shape)
-        labels, n_labels = ndimage.label(far)
+        labels, first = label_regions(far)
+        n_labels = len(first)
         value = np.zeros(n_labels + 1, np.int8)
         if n_labels:
-            # one representative node per region; regions on the grid boundary are outside the mesh box
-            reps = ndimage.minimum_position(np.arange(n_nodes).reshape(node_shape), labels, np.arange(1, n_labels + 1))
-            reps = np.asarray(reps, np.int64).reshape(-1, 3)
+            # one representative node per region (its first node); regions on the grid boundary are outside the mesh box
+            reps = np.stack(np.unravel_index(first, node_shape), axis=1)
             pts = self.lo + reps * self.cell
             w = winding_number(pts, triangles) if len(triangles) else np.zeros(len(pts))
             value[1:] = np.clip(np.rint(w) + outside_value, 0, 1).astype(np.int8)

@@ -1,4 +1,4 @@
-"""Exact solid fraction |cone| of an infinite polyhedral cone (the vertex term gamma'_v of DESIGN §3).
+"""Exact solid fraction |cone| of an infinite polyhedral cone (the vertex term gamma'_v of docs/method.md §3).
 
 The cone has apex ``apex`` and k >= 3 planar faces.  ``rays`` (k,3) are the unit edge
 directions away from the apex in cyclic order and ``normals[m]`` is the unit fluid
@@ -9,7 +9,7 @@ is the cyclic order of docs/architecture.md (Scene.vertex_edges / vertex_facets)
 Example, the convex corner with solid {x<0, y<0, z<0}: rays (-y, -z, -x), normals
 (+x, +y, +z).
 
-Method: the same divergence-theorem decomposition as :mod:`sphprep.reference`,
+Method: the same divergence-theorem decomposition as :mod:`sphprep.exact.reference`,
 
     |cone|(x) = ind(x) + sum over faces of R_face(x),
 
@@ -32,9 +32,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import SphprepError
-from .kernels import Kernel
-from .reference import (TAU_REL, two_sided_mean, _check_h, _points, radial_for, triangle_integrals,
+from sphprep.errors import SphprepError, check_h
+from sphprep.exact.kernels import Kernel
+from sphprep.geometry import sector_angles
+from sphprep.exact.reference import (TAU_REL, two_sided_mean, _points, radial_for, triangle_integrals,
                         triangle_local)
 
 __all__ = ["Cone", "cone_solid", "cone_solid_grad", "cone_solid_angle"]
@@ -77,7 +78,7 @@ class Cone:
     """One infinite polyhedral cone (see the module docstring), prepared for evaluation at many points."""
 
     def __init__(self, apex, rays, normals, kernel: str | Kernel = "poly6", h: float = 1.0):
-        self.h = _check_h(h)
+        self.h = check_h(h)
         self.rad = radial_for(kernel)
         apex = np.asarray(apex, dtype=np.float64).reshape(-1)
         if apex.shape != (3,) or not np.all(np.isfinite(apex)):
@@ -96,8 +97,7 @@ class Cone:
             raise SphprepError(f"cone normals[{m}] is not perpendicular to rays[{m}] and rays[{(m + 1) % len(r)}] "
                                f"(|n.r| = {off[m]:.2e}); give each face's unit normal")
         # sector angle of each face in (0, 2π): rotation of r_m to r_{m+1} about n_m
-        alpha = np.arctan2(np.einsum("mk,mk->m", n, np.cross(r, rn)), np.einsum("mk,mk->m", r, rn))
-        alpha = np.where(alpha <= 0.0, alpha + 2.0 * np.pi, alpha)
+        alpha = sector_angles(r, n)
         if np.any(alpha < 1e-9) or np.any(alpha > 2 * np.pi - 1e-9):
             raise SphprepError("cone has a face with zero (or full-turn) sector angle; check the ray order")
         _check_simple(r, n, alpha)

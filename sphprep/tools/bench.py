@@ -1,4 +1,4 @@
-"""Error against run time: every boundary method of :mod:`sphprep.peers` on the same particles.
+"""Error against run time: every boundary method of :mod:`sphprep.tools.peers` on the same particles.
 
 Owns the benchmark harness behind ``sphprep bench``:
 
@@ -27,8 +27,10 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import SphprepError
-from .peers import (Akinci, Alg1Exact, BoundaryParticles, ExactReference, GridMap, Method, PlanesOnly,
+from sphprep.errors import SphprepError
+from sphprep.exact.reference import Reference
+from sphprep.tools.scenes import prepare
+from sphprep.tools.peers import (Akinci, Alg1Exact, BoundaryParticles, ExactReference, GridMap, Method, PlanesOnly,
                     SphprepTables, surface_query)
 
 #: The keys every result row has (results.json / results.csv), in column order.
@@ -148,18 +150,16 @@ def default_methods(quick: bool = False, shared: dict | None = None, heavy: bool
     """The methods and settings of the bench (``quick``: a few settings for a smoke test; ``heavy``:
     no h/8 peer settings).
 
-    ``shared`` (a dict) lets settings that differ only in interpolation reuse one bake / grid build;
-    each still reports the set-up time of that build."""
+    ``shared`` (a dict) lets settings reuse one bake / grid build; each still reports the set-up
+    time of that build."""
     shared = {} if shared is None else shared
     methods: list[Method] = []
     for res in ([None] if quick else [16, None]):
-        for interp in ("linear", "cubic"):
-            label = f"{'res=' + str(res) if res else 'default res'} {interp}"
-            methods.append(SphprepTables("scene", interp, resolution=res, setting=label, shared=shared))
+        label = f"{'res=' + str(res) if res else 'default res'} cubic"
+        methods.append(SphprepTables("scene", resolution=res, setting=label, shared=shared))
     for res in ([None] if quick else [None, 16]):
-        for interp in ("linear", "cubic"):
-            label = f"{'res=' + str(res) if res else 'shipped'} {interp}"
-            methods.append(SphprepTables("generic", interp, resolution=res, setting=label, shared=shared))
+        label = f"{'res=' + str(res) if res else 'shipped'} cubic"
+        methods.append(SphprepTables("generic", resolution=res, setting=label, shared=shared))
     methods.append(Alg1Exact())
     methods.append(ExactReference())
     methods.append(PlanesOnly())
@@ -187,10 +187,7 @@ def _timed(fn, points, repeats):
 def run_scene(spec, h: float, kernel: str = "poly6", n_particles: int = 10000, methods=None,
               repeats: int = 3, n_paths: int = 16, seed: int = 0, quick: bool = False,
               progress: Progress | None = None) -> tuple[list[dict], list[str]]:
-    """All methods on one scene (a :class:`sphprep.scenes.SceneSpec`): result rows and notes."""
-    from .reference import Reference
-    from .scenes import prepare
-
+    """All methods on one scene (a :class:`sphprep.tools.scenes.SceneSpec`): result rows and notes."""
     say = progress or (lambda msg: None)
     notes: list[str] = []
     try:

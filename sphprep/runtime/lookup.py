@@ -6,38 +6,30 @@ tables: uniform-grid interpolation with values and gradients in one pass
 smooth, and the assembly of the Blocks protocol of docs/architecture.md:
 
 - plane: ``S1(u)``, u = d/h over [-1, 1], cubic Hermite on stored values and
-  slopes (C1, monotone) or linear; outside [-1, 1] the clamp is exact.
+  slopes (C1, monotone); outside [-1, 1] the clamp is exact.
 - edge: ``S2`` stored over the particle's cross-section position (a, b) in the
-  frame of the wedge bisector (DESIGN §3: smooth there, unlike (d1, d2) near
+  frame of the wedge bisector (docs/method.md §3: smooth there, unlike (d1, d2) near
   beta -> pi), b >= 0 by the symmetry d1 <-> d2; generic tables add a beta axis,
   scene tables hold one exact 2D slice per distinct beta.
-- vertex: ``|cone_v|`` (never the residual C_v, DESIGN §3) on a cube around the
+- vertex: ``|cone_v|`` (never the residual C_v, docs/method.md §3) on a cube around the
   vertex in its local frame (scene tables), or, for generic tables, the octant
   integral O(a, b, c) summed over the solid octants of an orthogonal trihedral
   vertex.
 
-"cubic" on 2D/3D grids is a tensor cubic B-spline through the stored node
-values (C2; the interpolation prefilter runs once at load), "linear" is
-(multi)linear on the same values with the gradient of the interpolant.
-Interpolated values are clipped to [0, 1]; every table's stored grid carries
-ghost nodes beyond its domain so the stencils never leave the array.
+2D/3D tables store cubic B-spline coefficients (tables schema 2), read as they are: the value
+at a point is the tensor sum of 4^D coefficients times uniform cubic B-spline weights (C2, no
+prefilter at load). Interpolated values are clipped to [0, 1]; every table's stored grid carries
+ghost nodes beyond its domain so the stencils never leave the array. Vertex cones come from the
+scene file (``vertex_rays``, ``vertex_sector_angle``); this module imports no geometry code.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from .errors import SphprepError
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .tables import Tables
-
-#: interpolation name -> polynomial order on 2D/3D grids
-ORDERS = {"linear": 1, "cubic": 3}
-
-#: pole of the cubic B-spline interpolation filter (Unser 1999)
-_Z = np.sqrt(3.0) - 2.0
+from sphprep.errors import SphprepError
+from sphprep.tables_file import Tables, check_compatible
 
 #: points per vectorised lookup pass (bounds the (N, 4^D) temporaries)
 LOOKUP_CHUNK = 8192
@@ -46,100 +38,16 @@ LOOKUP_CHUNK = 8192
 ORTHOGONAL_TOL = 1e-6
 
 
-def check_interpolation(name: str) -> str:
-    """Return ``name`` if it is a known interpolation, else refuse."""
-    if name not in ORDERS:
-        raise SphprepError(f"unknown interpolation {name!r}; choose one of: {', '.join(ORDERS)}")
-    return name
-
-
-# ---------------------------------------------------------------------------------------------
-# B-spline prefilter
-# ---------------------------------------------------------------------------------------------
-
-#: nodes of padding added before prefiltering, and the degree of the extrapolation that fills them
-PREFILTER_PAD = 24
-PREFILTER_DEGREE = 3
-
-
-def _extrapolation_weights(pad: int, degree: int) -> np.ndarray:
-    """(pad, degree+1) Lagrange weights: values at nodes -1..-pad from nodes 0..degree."""
-    x = np.arange(degree + 1, dtype=np.float64)
-    k = -np.arange(1, pad + 1, dtype=np.float64)
-    w = np.ones((pad, degree + 1))
-    for j in range(degree + 1):
-        for m in range(degree + 1):
-            if m != j:
-                w[:, j] *= (k - x[m]) / (x[j] - x[m])
-    return w
-
-
-def _mirror_filter(c: np.ndarray) -> np.ndarray:
-    """In-place cubic B-spline interpolation filter along axis 0, mirror boundary (scipy's "mirror")."""
-    n = c.shape[0]
-    c *= (1.0 - _Z) * (1.0 - 1.0 / _Z)  # overall gain 6
-    # causal init: mirror-extended sum, truncated where z^k is below rounding
-    horizon = min(n, int(np.ceil(np.log(1e-17) / np.log(abs(_Z)))) + 1)
-    c0 = np.tensordot(_Z ** np.arange(horizon), c[:horizon], axes=(0, 0))
-    if horizon == n:  # short axis: add the mirrored tail exactly
-        for k in range(1, n - 1):
-            c0 = c0 + _Z ** (2 * (n - 1) - k) * c[k]
-        c0 = c0 / (1.0 - _Z ** (2 * (n - 1)))
-    c[0] = c0
-    for k in range(1, n):
-        c[k] += _Z * c[k - 1]
-    c[n - 1] = (_Z / (_Z * _Z - 1.0)) * (c[n - 1] + _Z * c[n - 2])
-    for k in range(n - 2, -1, -1):
-        c[k] = _Z * (c[k + 1] - c[k])
-    return c
-
-
-def bspline_prefilter(values: np.ndarray, axes: tuple[int, ...], pad: int = PREFILTER_PAD) -> np.ndarray:
-    """Cubic B-spline coefficients interpolating ``values`` at the nodes along ``axes``.
-
-    Each axis is first extended by ``pad`` nodes filled by cubic extrapolation
-    of its last four nodes, filtered with the mirror boundary, then cropped, so
-    the end condition sits far outside the data. A plain mirror boundary
-    (``pad=0``, scipy's ``spline_filter1d(mode="mirror")``) assumes zero slope at
-    the ends; measured on the generic edge table it left errors of 1e-3 next
-    to beta = 0, and point reflection still 1e-5 (a curvature jump); cubic
-    extrapolation brings smooth test functions to the interior B-spline error.
-    The loop runs along each axis (tens of nodes), vectorised over the others.
-    """
-    c = np.array(values, dtype=np.float64, copy=True)
-    for axis in axes:
-        c = np.moveaxis(c, axis, 0)
-        n = c.shape[0]
-        if n < 2:
-            c = np.moveaxis(c, 0, axis)
-            continue
-        degree = min(PREFILTER_DEGREE, n - 1)
-        if pad > 0:
-            w = _extrapolation_weights(pad, degree)
-            head = np.tensordot(w, c[:degree + 1], axes=(1, 0))[::-1]
-            tail = np.tensordot(w, c[::-1][:degree + 1], axes=(1, 0))
-            c = np.concatenate([head, c, tail], axis=0)
-        c = _mirror_filter(c)
-        if pad > 0:
-            c = c[pad:pad + n]
-        c = np.moveaxis(c, 0, axis)
-    return np.ascontiguousarray(c)
-
-
 # ---------------------------------------------------------------------------------------------
 # per-axis weights
 # ---------------------------------------------------------------------------------------------
 
-def _axis_weights(x: np.ndarray, lo: np.ndarray, step: np.ndarray, n: int, order: int):
-    """Base node index, weights and d(weights)/dx of one axis for a uniform grid of n nodes."""
+def _axis_weights(x: np.ndarray, lo: np.ndarray, step: np.ndarray, n: int):
+    """Base node index, the 4 uniform cubic B-spline weights and their d/dx along one axis of n nodes.
+
+    Base index ``clip(floor(u), 1, n - 3) - 1`` with ``u = (x - lo) / step`` (docs/tables-format.md).
+    """
     u = (x - lo) / step
-    if order == 1:
-        i = np.clip(np.floor(u), 0, n - 2).astype(np.intp)
-        t = u - i
-        w = (1.0 - t, t)
-        inv = 1.0 / step
-        dw = (-inv * np.ones_like(t), inv * np.ones_like(t))
-        return i, w, dw
     i = np.clip(np.floor(u), 1, n - 3).astype(np.intp)
     t = u - i
     t2 = t * t
@@ -156,25 +64,23 @@ def _axis_weights(x: np.ndarray, lo: np.ndarray, step: np.ndarray, n: int, order
 class GridStack:
     """K tables of one shape on uniform grids (per-table origin and step), interpolated with gradients.
 
-    ``values`` has shape (K, n_1, ..., n_D) and holds node values; table k has
+    ``coefficients`` has shape (K, n_1, ..., n_D) and holds cubic B-spline coefficients (what a
+    tables file stores; the baker makes them from node values); table k has
     node j on axis m at ``lo[k, m] + j * step[k, m]``. Calls take points
     (N, D) already clamped to the valid domain and the table index of each point.
     """
 
-    def __init__(self, values: np.ndarray, lo: np.ndarray, step: np.ndarray, interpolation: str = "cubic"):
-        values = np.asarray(values, dtype=np.float64)
+    def __init__(self, coefficients: np.ndarray, lo: np.ndarray, step: np.ndarray):
+        values = np.asarray(coefficients, dtype=np.float64)
         self.ndim = values.ndim - 1
         self.shape = values.shape[1:]
         self.lo = np.asarray(lo, dtype=np.float64).reshape(values.shape[0], self.ndim)
         self.step = np.asarray(step, dtype=np.float64).reshape(values.shape[0], self.ndim)
-        self.interpolation = check_interpolation(interpolation)
-        self.order = ORDERS[interpolation]
-        if min(self.shape) < (4 if self.order == 3 else 2):
-            raise SphprepError(f"table grid {self.shape} is too small for {interpolation} interpolation")
-        coeffs = bspline_prefilter(values, tuple(range(1, values.ndim))) if self.order == 3 else values
-        self._flat = np.ascontiguousarray(coeffs).ravel()
+        if min(self.shape) < 4:
+            raise SphprepError(f"table grid {self.shape} is too small for cubic B-spline interpolation")
+        self._flat = np.ascontiguousarray(values).ravel()
         self._strides = np.array([int(np.prod(values.shape[m + 1:])) for m in range(values.ndim)], dtype=np.intp)
-        k = self.order + 1
+        k = 4
         self._windows = np.lib.stride_tricks.sliding_window_view(self._flat, k)
         grids = np.meshgrid(*[np.arange(k)] * (self.ndim - 1), indexing="ij")
         self._rows = np.asarray(sum((g.ravel() * self._strides[m + 1] for m, g in enumerate(grids)),
@@ -206,10 +112,10 @@ class GridStack:
             base = which * self._strides[0]
         weights = []
         for m in range(self.ndim):
-            i, w, dw = _axis_weights(coords[:, m], lo[..., m], step[..., m], self.shape[m], self.order)
+            i, w, dw = _axis_weights(coords[:, m], lo[..., m], step[..., m], self.shape[m])
             base = base + i * self._strides[m + 1]
             weights.append(np.stack([np.stack(w, axis=1), np.stack(dw, axis=1)], axis=2))  # (N, k, 2)
-        k = self.order + 1
+        k = 4
         # the last axis of a stencil is k contiguous coefficients: gather k^(D-1) windows of k
         a = self._windows[base[:, None] + self._rows[None, :]]  # (N, k^(D-1), k)
         # contract axis by axis with [w, dw]; the trailing flags say which axes carry a derivative
@@ -224,16 +130,15 @@ class GridStack:
 
 
 class PlaneLookup:
-    """S1 over u = d/h: cubic Hermite on stored values and slopes (monotone), or linear on the values."""
+    """S1 over u = d/h: cubic Hermite on stored values and slopes (monotone)."""
 
-    def __init__(self, values: np.ndarray, slopes: np.ndarray, lo: float, step: float, interpolation: str = "cubic"):
+    def __init__(self, values: np.ndarray, slopes: np.ndarray, lo: float, step: float):
         self.values = np.asarray(values, dtype=np.float64)
         self.slopes = np.asarray(slopes, dtype=np.float64)
         self.lo = float(lo)
         self.step = float(step)
         self.n = self.values.size
         self.hi = self.lo + self.step * (self.n - 1)
-        self.interpolation = check_interpolation(interpolation)
 
     def __call__(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(S1(u), dS1/du); u outside the grid is clamped, which is exact for S1."""
@@ -243,43 +148,19 @@ class PlaneLookup:
         i = np.clip(np.floor(x), 0, self.n - 2).astype(np.intp)
         t = x - i
         f0, f1 = self.values[i], self.values[i + 1]
-        if self.interpolation == "linear":
-            value = f0 + t * (f1 - f0)
-            slope = (f1 - f0) / self.step
-        else:
-            g0, g1 = self.slopes[i] * self.step, self.slopes[i + 1] * self.step
-            t2 = t * t
-            t3 = t2 * t
-            value = ((2 * t3 - 3 * t2 + 1) * f0 + (t3 - 2 * t2 + t) * g0
-                     + (-2 * t3 + 3 * t2) * f1 + (t3 - t2) * g1)
-            slope = ((6 * t2 - 6 * t) * (f0 - f1) + (3 * t2 - 4 * t + 1) * g0 + (3 * t2 - 2 * t) * g1) / self.step
+        g0, g1 = self.slopes[i] * self.step, self.slopes[i + 1] * self.step
+        t2 = t * t
+        t3 = t2 * t
+        value = ((2 * t3 - 3 * t2 + 1) * f0 + (t3 - 2 * t2 + t) * g0
+                 + (-2 * t3 + 3 * t2) * f1 + (t3 - t2) * g1)
+        slope = ((6 * t2 - 6 * t) * (f0 - f1) + (3 * t2 - 4 * t + 1) * g0 + (3 * t2 - 2 * t) * g1) / self.step
         slope = np.where((u < self.lo) | (u > self.hi), 0.0, slope)
         return np.clip(value, 0.0, 1.0), slope
 
 
 # ---------------------------------------------------------------------------------------------
-# coordinate changes
+# edges
 # ---------------------------------------------------------------------------------------------
-
-def wedge_coords(beta: np.ndarray, d1: np.ndarray, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cross-section position (a, b) of a particle relative to a wedge edge, from its plane distances.
-
-    a is along the bisector of the two fluid normals (positive towards the
-    fluid), b across it, so that ``d1 = sin(beta/2) a + cos(beta/2) b`` and
-    ``d2 = sin(beta/2) a - cos(beta/2) b`` (the normals make angle pi - beta).
-    """
-    half = 0.5 * np.asarray(beta, dtype=np.float64)
-    sa = np.maximum(np.sin(half), 1e-300)
-    cb = np.maximum(np.cos(half), 1e-300)
-    return (d1 + d2) / (2.0 * sa), (d1 - d2) / (2.0 * cb)
-
-
-def wedge_distances(beta: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`wedge_coords`: the two signed plane distances (d1, d2)."""
-    half = 0.5 * np.asarray(beta, dtype=np.float64)
-    s, c = np.sin(half), np.cos(half)
-    return s * a + c * b, s * a - c * b
-
 
 class EdgeLookup:
     """S2 in units of h, from generic (beta, a, |b|) tables or per-beta (a, |b|) slices.
@@ -344,71 +225,8 @@ class EdgeLookup:
 # vertex geometry
 # ---------------------------------------------------------------------------------------------
 
-def vertex_rays(scene: Any) -> np.ndarray:
-    """Unit ray of every (shared vertex, incident edge e_k), flat in the scene's CSR order.
-
-    The ray is the intersection line of the planes of facets f_{k-1} and f_k (oriented along the
-    edge, away from the vertex), not the edge segment's own direction: facets merged within the
-    coplanar tolerance are not exactly planar, and the cone must be built from the same planes
-    the plane and edge terms use, or its sectors would not be planar. Falls back to the segment
-    direction where the two planes are nearly parallel (their line more than 2 degrees off the
-    edge); such a cone is then not planar and gets no residual (:func:`cone_problem`).
-    """
-    offsets = np.asarray(scene.vertex_offsets, dtype=np.int64)
-    facets = np.asarray(scene.vertex_facets, dtype=np.int64)
-    edges = np.asarray(scene.vertex_edges, dtype=np.int64)
-    positions = np.asarray(scene.vertex_position, dtype=np.float64).reshape(-1, 3)
-    if len(edges) == 0:
-        return np.zeros((0, 3))
-    valence = np.diff(offsets)
-    owner = np.repeat(np.arange(len(valence)), valence)
-    local = np.arange(len(edges)) - offsets[owner]
-    prev = offsets[owner] + (local - 1) % valence[owner]
-    ends = np.asarray(scene.edge_points, dtype=np.float64).reshape(-1, 2, 3)[edges]
-    apex = positions[owner]
-    d0 = np.linalg.norm(ends[:, 0] - apex, axis=1)
-    d1 = np.linalg.norm(ends[:, 1] - apex, axis=1)
-    along = np.where((d0 < d1)[:, None], ends[:, 1], ends[:, 0]) - apex
-    along /= np.linalg.norm(along, axis=1, keepdims=True)
-    fn = np.asarray(scene.facet_normal, dtype=np.float64)
-    line = np.cross(fn[facets[prev]], fn[facets])
-    norm = np.linalg.norm(line, axis=1)
-    ok = norm > 1e-12
-    line[ok] /= norm[ok, None]
-    line[ok] *= np.sign(np.einsum("ij,ij->i", line[ok], along[ok]))[:, None]
-    # nearly parallel planes meet in an ill-conditioned line: trust it only near the edge itself
-    ok &= np.einsum("ij,ij->i", line, along) > np.cos(np.radians(2.0))
-    return np.where(ok[:, None], line, along)
-
-
-def cone_problem(rays: np.ndarray, normals: np.ndarray) -> str | None:
-    """Why a vertex cone cannot be integrated exactly (its sectors are not planar or are degenerate),
-    or None. Happens where facets merged within the coplanar tolerance do not meet in a line."""
-    r = np.asarray(rays, float)
-    n = np.asarray(normals, float)
-    rn = np.roll(r, -1, axis=0)
-    off = np.maximum(np.abs(np.einsum("mk,mk->m", n, r)), np.abs(np.einsum("mk,mk->m", n, rn)))
-    if np.any(off > 1e-7):
-        return f"its facets do not meet in straight lines (|n.r| up to {off.max():.1e})"
-    alpha = np.arctan2(np.einsum("mk,mk->m", n, np.cross(r, rn)), np.einsum("mk,mk->m", r, rn)) % (2 * np.pi)
-    if np.any(alpha < 1e-7) or np.any(alpha > 2 * np.pi - 1e-7):
-        return "one of its sectors has a zero angle"
-    return None
-
-
-def vertex_cones(scene: Any) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(apex (3,), rays (n,3), normals (n,3)) of every shared vertex, in the cyclic order of the scene
-    (the input of ``integrals.cone_solid``; rays from :func:`vertex_rays`, normals of facets f_k)."""
-    offsets = np.asarray(scene.vertex_offsets)
-    facets = np.asarray(scene.vertex_facets)
-    positions = np.asarray(scene.vertex_position, dtype=np.float64)
-    facet_normal = np.asarray(scene.facet_normal, dtype=np.float64)
-    rays = vertex_rays(scene)
-    return [(positions[s], rays[offsets[s]:offsets[s + 1]], facet_normal[facets[offsets[s]:offsets[s + 1]]])
-            for s in range(len(positions))]
-
-
-def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:
+def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, angles: np.ndarray,
+                       tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:
     """Solid octants of an orthogonal trihedral vertex, or None if the vertex is not one.
 
     Returns a bool array (8,) indexed by ``(s_0 < 0) * 4 + (s_1 < 0) * 2 + (s_2 < 0)``
@@ -438,11 +256,8 @@ def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHO
         for k in range(3):
             # quadrant of plane k bounding octant o; in facet k's sector (r_k -> r_{k+1} CCW about n_k)?
             w = sum(signs[o, j] * normals[j] for j in range(3) if j != k)
-            r0, r1, n = rays[k], rays[(k + 1) % 3], normals[k]
-            span = np.arctan2(n @ np.cross(r0, r1), r0 @ r1) % (2 * np.pi)
+            r0, n, span = rays[k], normals[k], angles[k]
             ang = np.arctan2(n @ np.cross(r0, w), r0 @ w) % (2 * np.pi)
-            if span < 1e-9:
-                span = 2 * np.pi
             if 0.0 < ang < span:
                 constraints.append((o, signs[o, k] < 0))
             else:
@@ -529,52 +344,54 @@ class TableBlocks:
     vertices get no residual (``vertex_support`` 0).
     """
 
-    def __init__(self, scene: Any, tables: "Tables"):
-        from .tables import check_compatible
-
+    def __init__(self, scene: Any, tables: Tables):
         check_compatible(scene, tables)
         self.scene = scene
         self.tables = tables
         self.kernel = tables.kernel
         self.h = float(tables.h)
-        interp = tables.interpolation
         plane = tables.entries["plane"]
-        self._plane = PlaneLookup(plane.values, plane.extra["slope"], plane.grid_lo[0], plane.grid_step[0],
-                                  interp)
+        self._plane = PlaneLookup(plane.values, plane.extra["slope"], plane.grid_lo[0], plane.grid_step[0])
         self._edge_beta = np.asarray(scene.edge_beta, dtype=np.float64)
         n_vertices = len(np.asarray(scene.vertex_position))
         self._apex = np.asarray(scene.vertex_position, dtype=np.float64).reshape(-1, 3)
         self._rotation = np.tile(np.eye(3), (n_vertices, 1, 1))
         self.vertex_support = np.zeros(n_vertices)
         if tables.scope == "scene":
-            self._init_scene(tables, interp, n_vertices)
+            self._init_scene(tables, n_vertices)
         else:
-            self._init_generic(tables, interp, n_vertices)
+            self._init_generic(tables, n_vertices)
 
     # -- set-up ---------------------------------------------------------------------------------
-    def _init_generic(self, tables, interp, n_vertices):
+    def _init_generic(self, tables: Tables, n_vertices: int) -> None:
         edge = tables.entries.get("edge")
         self._edge = None if edge is None else EdgeLookup(
-            GridStack(edge.values[None], edge.grid_lo, edge.grid_step, interp), self._plane)
+            GridStack(edge.values[None], edge.grid_lo, edge.grid_step), self._plane)
         self._edge_slice = None
         octant = tables.entries.get("octant")
         self._octant = None
         self._solid = np.zeros((n_vertices, 8), dtype=bool)
         if octant is None or n_vertices == 0:
             return
-        self._octant = OctantLookup(GridStack(octant.values[None], octant.grid_lo, octant.grid_step, interp))
+        self._octant = OctantLookup(GridStack(octant.values[None], octant.grid_lo, octant.grid_step))
         # measured at bake: box corners (1 or 7 solid octants) and L/step saddles (3 or 5) differ
         support = {1: float(octant.attrs["support_corner"]), 7: float(octant.attrs["support_corner"]),
                    3: float(octant.attrs["support_saddle"]), 5: float(octant.attrs["support_saddle"])}
-        for s, (apex, rays, normals) in enumerate(vertex_cones(self.scene)):
-            solid = orthogonal_octants(rays, normals)
+        offsets = np.asarray(self.scene.vertex_offsets, dtype=np.int64)
+        rays_all = np.asarray(self.scene.vertex_rays, dtype=np.float64).reshape(-1, 3)
+        angles_all = np.asarray(self.scene.vertex_sector_angle, dtype=np.float64)
+        normals_all = np.asarray(self.scene.facet_normal, dtype=np.float64)[np.asarray(self.scene.vertex_facets)]
+        for s in range(n_vertices):
+            ring = slice(int(offsets[s]), int(offsets[s + 1]))
+            rays, normals = rays_all[ring], normals_all[ring]
+            solid = orthogonal_octants(rays, normals, angles_all[ring])
             if solid is None or int(solid.sum()) not in support:
                 continue
             self._solid[s] = solid
             self._rotation[s] = normals
             self.vertex_support[s] = support[int(solid.sum())] * self.h
 
-    def _init_scene(self, tables, interp, n_vertices):
+    def _init_scene(self, tables: Tables, n_vertices: int) -> None:
         smap = tables.scene_map
         slices = sorted(k for k in tables.entries if k.startswith("edges/"))
         self._edge = None
@@ -582,7 +399,7 @@ class TableBlocks:
         if slices:
             ents = [tables.entries[k] for k in slices]
             grid = GridStack(np.stack([e.values for e in ents]), np.stack([e.grid_lo for e in ents]),
-                             np.stack([e.grid_step for e in ents]), interp)
+                             np.stack([e.grid_step for e in ents]))
             self._edge = EdgeLookup(grid, self._plane, np.array([e.attrs["beta"] for e in ents]))
         shapes = sorted(k for k in tables.entries if k.startswith("vertices/"))
         self._shape = None
@@ -590,7 +407,7 @@ class TableBlocks:
         if shapes and n_vertices:
             ents = [tables.entries[k] for k in shapes]
             grid = GridStack(np.stack([e.values for e in ents]), np.stack([e.grid_lo for e in ents]),
-                             np.stack([e.grid_step for e in ents]), interp)
+                             np.stack([e.grid_step for e in ents]))
             self._shape = ShapeLookup(grid, np.array([e.attrs["radius"] for e in ents]))
             self._rotation = np.asarray(smap["vertex_rotation"], dtype=np.float64)
             self.vertex_support = np.asarray(smap["vertex_support"], dtype=np.float64) * self.h

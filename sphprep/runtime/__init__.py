@@ -1,0 +1,1 @@
+"""Runtime: scene file + tables file -> gamma, grad gamma (numpy, numba, h5py only)."""
