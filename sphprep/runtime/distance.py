@@ -1,0 +1,208 @@
+"""Jitted scalar point-feature geometry for the runtime (numba ``njit(cache=True)``).
+
+Argument forms.  Every "point" or "vector" argument named ``p``, ``a``, ``b``, ``c``, ``u``,
+``n``, ``r0``, ``r1``, ``apex`` is anything numba can index with ``[0]``, ``[1]``, ``[2]``: a
+1-D float64 array of length 3 (a row view such as ``V[F[f, 0]]`` or ``edge_points[e, 1]``
+costs nothing inside njit code) or a homogeneous 3-tuple of floats.  ``closest_on_triangle``
+takes the query point as three scalars because callers usually loop over many triangles
+for one point; :func:`closest_on_triangle9` is the all-scalar form used by the BVH.
+
+Conventions are those of the numpy versions in :mod:`sphprep.index` (and they agree with
+them to rounding, see tests/test_runtime_index.py):
+
+- triangle feature codes: region 0 = face interior, 1 = edge k (corner k -> corner k+1),
+  2 = corner k; Voronoi-region test of Ericson, Real-Time Collision Detection §5.1.5, with
+  ties going to the corner regions first, then the edges (ab, ca, bc), then the face;
+- a segment is clamped to its end points; a ray is ``apex + t u``, t >= 0, u unit;
+- a sector is the part of the plane through ``apex`` with unit normal ``n`` swept
+  counter-clockwise about n from unit ray r0 through ``angle`` in (0, 2 pi] (reflex allowed).
+
+All functions return SQUARED distances.  None of them produces NaN for finite input, also
+for degenerate (zero-area, collinear, coincident-corner) triangles and zero-length segments.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+
+TWO_PI = 2.0 * math.pi
+
+
+@numba.njit(cache=True, inline="always")
+def _seg9(px, py, pz, ax, ay, az, bx, by, bz):
+    """(dist2, t code, qx, qy, qz) to segment [a, b]: code 0 = interior, 1 = at a, 2 = at b."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    L2 = abx * abx + aby * aby + abz * abz
+    t = 0.0
+    if L2 > 0.0:
+        t = ((px - ax) * abx + (py - ay) * aby + (pz - az) * abz) / L2
+    if t <= 0.0:
+        qx, qy, qz, code = ax, ay, az, 1
+    elif t >= 1.0:
+        qx, qy, qz, code = bx, by, bz, 2
+    else:
+        qx, qy, qz, code = ax + abx * t, ay + aby * t, az + abz * t, 0
+    dx, dy, dz = px - qx, py - qy, pz - qz
+    return dx * dx + dy * dy + dz * dz, code, qx, qy, qz
+
+
+@numba.njit(cache=True, inline="always")
+def _edges9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Best of the three edges (exact for any triangle whose closest point is on its boundary)."""
+    best, cd, qx, qy, qz = _seg9(px, py, pz, ax, ay, az, bx, by, bz)
+    k = 0 if cd == 0 else (0 if cd == 1 else 1)
+    region = 1 if cd == 0 else 2
+    d_, cd, sx, sy, sz = _seg9(px, py, pz, bx, by, bz, cx, cy, cz)
+    if d_ < best:
+        best, qx, qy, qz = d_, sx, sy, sz
+        k = 1 if cd == 0 else (1 if cd == 1 else 2)
+        region = 1 if cd == 0 else 2
+    d_, cd, sx, sy, sz = _seg9(px, py, pz, cx, cy, cz, ax, ay, az)
+    if d_ < best:
+        best, qx, qy, qz = d_, sx, sy, sz
+        k = 2 if cd == 0 else (2 if cd == 1 else 0)
+        region = 1 if cd == 0 else 2
+    return best, region, k, qx, qy, qz
+
+
+#: Triangles with sin^2 of their shape below this (|ab x ac|^2 / max edge^4) take the robust
+#: path: Ericson's Voronoi tests are not a partition for (near-)collinear corners.
+SLIVER = 1e-8
+
+
+@numba.njit(cache=True)
+def closest_on_triangle9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """All-scalar form of :func:`closest_on_triangle`; returns (dist2, region, k, qx, qy, qz)."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    nx, ny, nz = aby * acz - abz * acy, abz * acx - abx * acz, abx * acy - aby * acx
+    n2 = nx * nx + ny * ny + nz * nz
+    lab = abx * abx + aby * aby + abz * abz
+    lac = acx * acx + acy * acy + acz * acz
+    bcx, bcy, bcz = cx - bx, cy - by, cz - bz
+    lbc = bcx * bcx + bcy * bcy + bcz * bcz
+    lmax = max(lab, max(lac, lbc))
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if not n2 > SLIVER * lmax * lmax:
+        # sliver or degenerate: the closest point is on an edge, or the projection into the
+        # face when that lies inside it; both candidates are points of the triangle, so the
+        # smaller distance is the exact one (to rounding)
+        best, region, k, qx, qy, qz = _edges9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
+        if n2 > 0.0:
+            bpx, bpy, bpz = px - bx, py - by, pz - bz
+            cpx, cpy, cpz = px - cx, py - cy, pz - cz
+            d3 = abx * bpx + aby * bpy + abz * bpz
+            d4 = acx * bpx + acy * bpy + acz * bpz
+            d5 = abx * cpx + aby * cpy + abz * cpz
+            d6 = acx * cpx + acy * cpy + acz * cpz
+            v = (d5 * d2 - d1 * d6) / n2
+            w = (d1 * d4 - d3 * d2) / n2
+            if v >= 0.0 and w >= 0.0 and v + w <= 1.0:
+                sx, sy, sz = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+                dx, dy, dz = px - sx, py - sy, pz - sz
+                dd = dx * dx + dy * dy + dz * dz
+                if dd < best:
+                    return dd, 0, 0, sx, sy, sz
+        return best, region, k, qx, qy, qz
+    if d1 <= 0.0 and d2 <= 0.0:  # corner a
+        return apx * apx + apy * apy + apz * apz, 2, 0, ax, ay, az
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:  # corner b
+        return bpx * bpx + bpy * bpy + bpz * bpz, 2, 1, bx, by, bz
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:  # corner c
+        return cpx * cpx + cpy * cpy + cpz * cpz, 2, 2, cx, cy, cz
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    region = 1
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:  # edge ab
+        k = 0
+        den = d1 - d3
+        t = d1 / den if den != 0.0 else 0.0
+        qx, qy, qz = ax + abx * t, ay + aby * t, az + abz * t
+    elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:  # edge ca
+        k = 2
+        den = d2 - d6
+        t = d2 / den if den != 0.0 else 0.0
+        qx, qy, qz = ax + acx * t, ay + acy * t, az + acz * t
+    elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:  # edge bc
+        k = 1
+        e = (d4 - d3) + (d5 - d6)
+        t = (d4 - d3) / e if e != 0.0 else 0.0
+        qx, qy, qz = bx + bcx * t, by + bcy * t, bz + bcz * t
+    else:
+        denom = va + vb + vc
+        if va > 0.0 and vb > 0.0 and vc > 0.0 and denom > 0.0:  # face interior
+            region = 0
+            k = 0
+            v = vb / denom
+            w = vc / denom
+            qx, qy, qz = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+        else:  # rounding made the Voronoi tests inconsistent: the boundary holds the answer
+            return _edges9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
+    dx, dy, dz = px - qx, py - qy, pz - qz
+    return dx * dx + dy * dy + dz * dz, region, k, qx, qy, qz
+
+
+@numba.njit(cache=True)
+def closest_on_triangle(px, py, pz, a, b, c):
+    """Closest point of triangle (a, b, c) to the point (px, py, pz).
+
+    ``a``, ``b``, ``c``: length-3 float arrays (or 3-tuples).  Returns
+    ``(dist2, region, k, qx, qy, qz)``: squared distance, feature (0 face, 1 edge k from corner
+    k to k+1, 2 corner k) and the closest point q.
+    """
+    return closest_on_triangle9(px, py, pz, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+
+
+@numba.njit(cache=True)
+def segment_distance2(p, a, b):
+    """Squared distance from p to the segment [a, b] (a zero-length segment is the point a)."""
+    d2, _, _, _, _ = _seg9(p[0], p[1], p[2], a[0], a[1], a[2], b[0], b[1], b[2])
+    return d2
+
+
+@numba.njit(cache=True, inline="always")
+def _ray2(px, py, pz, ax, ay, az, ux, uy, uz):
+    rx, ry, rz = px - ax, py - ay, pz - az
+    t = rx * ux + ry * uy + rz * uz
+    if t < 0.0:
+        t = 0.0
+    dx, dy, dz = rx - ux * t, ry - uy * t, rz - uz * t
+    return dx * dx + dy * dy + dz * dz
+
+
+@numba.njit(cache=True)
+def ray_distance2(p, apex, u):
+    """Squared distance from p to the ray apex + t u, t >= 0 (u unit)."""
+    return _ray2(p[0], p[1], p[2], apex[0], apex[1], apex[2], u[0], u[1], u[2])
+
+
+@numba.njit(cache=True)
+def sector_distance2(p, apex, r0, r1, n, angle):
+    """Squared distance from p to the infinite planar sector (apex, r0 -> r1 about n, angle)."""
+    rx, ry, rz = p[0] - apex[0], p[1] - apex[1], p[2] - apex[2]
+    nx, ny, nz = n[0], n[1], n[2]
+    ux, uy, uz = r0[0], r0[1], r0[2]
+    d = rx * nx + ry * ny + rz * nz
+    ex, ey, ez = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux  # n x r0
+    phi = math.atan2(rx * ex + ry * ey + rz * ez, rx * ux + ry * uy + rz * uz)
+    if phi < 0.0:
+        phi += TWO_PI
+    if phi <= angle:
+        return d * d
+    d0 = _ray2(p[0], p[1], p[2], apex[0], apex[1], apex[2], ux, uy, uz)
+    d1 = _ray2(p[0], p[1], p[2], apex[0], apex[1], apex[2], r1[0], r1[1], r1[2])
+    return d0 if d0 < d1 else d1
+
+
+__all__ = ["closest_on_triangle", "closest_on_triangle9", "segment_distance2", "ray_distance2",
+           "sector_distance2"]

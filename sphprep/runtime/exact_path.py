@@ -1,0 +1,819 @@
+"""Compiled exact per-triangle path of the runtime: gamma' and grad gamma' from the mesh itself.
+
+This is the numba port of the closed-form per-triangle integral of the exact reference
+(``sphprep.exact.reference``, DESIGN §6), for the particles the tables cannot serve.  It
+stands alone: it imports only numpy, numba, math and ``sphprep.errors``.
+
+Definitions (h = support radius; all lengths are scaled by 1/h inside).  For a closed,
+consistently oriented mesh whose face normals n_t = unit((b - a) x (c - a)) point into the
+fluid (out of the solid), with F(r) = ∫_0^r W(s) s^2 ds,
+
+    gamma'(x)      = ind(x) + sum_t R_t(x),
+    R_t(x)         = ∫_{t ∩ ball(x,h)} (F(r) - F(h)) (y - x)·n_t / r^3 dA,
+    grad gamma'(x) = - sum_t n_t ∫_{t ∩ ball(x,h)} W(|y - x|) dA      (= - grad gamma),
+
+ind(x) in {0, 1} the solid indicator, supplied by the caller.  Triangles farther than h give
+exactly 0.  R_t jumps across the face by 1 (from -1/2 to +1/2 around the two-sided mean).
+
+Per triangle (as in the reference): each triangle is the signed sum of the three sub-triangles
+(foot point q of x, a_i, a_{i+1}); in a sub-triangle, with |d| the height, l the distance of q
+from the edge line and t the position along it (r^2 = d^2 + l^2 + t^2 on the edge), the radial
+integrals are the piecewise polynomials G_R(r) = ∫ (F - F(1))/r^2 dr (plus a 1/r part) and
+G_W(r) = ∫ W r dr, and the angular integrals of r^m are closed form through
+D_m = l K_{m-2} + d^2 D_{m-2}, K_k = (t r^k + k c^2 K_{k-2})/(k+1), K_0 = t,
+K_{-1} = asinh(t/c) and the solid-angle antiderivative
+Psi = atan(t/l) - atan(|d| t/(l r)) = atan2(t l (l^2+t^2), (r+|d|)(l^2 r + |d| t^2)).
+Differences of antiderivatives over an interval [A, B] of the edge are taken directly
+(one atan2 for Delta Psi, one log for Delta K_{-1}, no cancellation).
+
+Cost-saving identities (not in the numpy reference, same mathematics):
+- the part of each sub-triangle's wedge outside the ball has a constant radial integral, and its
+  coefficient depends on d only; summed over the three signed sub-triangles the wedge angles add
+  up to Span = 2 pi (foot inside) or 0 (outside), so the outside angle is Span - sum of the
+  in-ball angles, and is exactly 0 without any atan2 when all three corners lie in the ball;
+- the kernel pieces' slot sums are folded into one coefficient set per interval.
+
+Kernels by integer id: 0 = poly6, 1 = cubic, 2 = wendland (DESIGN §1; h = support radius).
+
+``side`` (+1.0 fluid side, -1.0 solid side) is used only when x lies within the rounding of its
+own height over the triangle's plane (|d| <= 8 eps |u_k|, u_k the nearest corner relative to x,
+units of h; d = 0 exactly included): there the sign of d is taken as ``side``, so that the caller's
+ind(x) and the jump of R_t agree for a point on the face.  A reliably computed sign of d is never
+overridden: near an edge R_t depends on d / l (l the foot's distance from the edge line), and a
+point of the fluid can lie behind the plane of one of an edge's faces.  A per-triangle side cannot give the limit at a point exactly on an edge or a vertex (the
+limit there depends on the neighbours); :func:`solid_fraction` handles points within
+``tau`` = 1e-11 h + 1e3 eps |x|_inf of the surface itself, as the reference does: the mean of the
+values at x ± eta N (eta = 100 tau, N the angle-weighted pseudo-normal of the nearest features),
+which is the continuous value of gamma' to O(eta^2), whatever ``inside`` says.
+
+Rounding near edges: as in the reference, each edge's quantities come from the point's
+perpendicular offset from the edge line taken at the edge's corner nearer to the point (ties
+broken by vertex id, or lexicographically by coordinates in :func:`triangle_term`), so the two
+triangles of an edge see the point at bitwise the same place and their large terms cancel.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import prange
+
+from sphprep.errors import SphprepError
+
+__all__ = ["KERNEL_IDS", "kernel_id", "radial_tables", "triangle_term", "triangle_term_scalar",
+           "solid_fraction", "solid_fraction_batch"]
+
+#: kernel name -> id used by the compiled functions
+KERNEL_IDS = {"poly6": 0, "cubic": 1, "wendland": 2}
+
+_NPOW = 9  # coefficients of r^0 .. r^8
+_TWO_PI = 2.0 * math.pi
+_PI8 = math.pi / 8.0
+_3PI8 = 3.0 * math.pi / 8.0
+_EPS = float(np.finfo(np.float64).eps)
+
+
+def kernel_id(name) -> int:
+    """The integer id of a kernel given by name (or an id already)."""
+    if isinstance(name, (int, np.integer)):
+        if 0 <= int(name) < 3:
+            return int(name)
+        raise SphprepError(f"kernel id must be 0 (poly6), 1 (cubic) or 2 (wendland), got {name}")
+    key = str(getattr(name, "name", name)).lower()
+    if key not in KERNEL_IDS:
+        raise SphprepError(f"the exact path has no polynomial form for kernel {key!r}; use one of "
+                           f"{', '.join(KERNEL_IDS)}")
+    return KERNEL_IDS[key]
+
+
+def _pv(c, r):
+    out = 0.0
+    for m in range(len(c) - 1, -1, -1):
+        out = out * r + c[m]
+    return out
+
+
+def _build(kid):
+    """Radial tables of one kernel (h = 1): breaks, W, G_R (+ its 1/r part) and G_W per piece."""
+    pi = math.pi
+    if kid == 0:
+        c6 = 315.0 / (64.0 * pi)
+        breaks = [0.0, 1.0]
+        wl = [[c6, 0.0, -3 * c6, 0.0, 3 * c6, 0.0, -c6]]
+    elif kid == 1:
+        k = 8.0 / pi
+        breaks = [0.0, 0.5, 1.0]
+        wl = [[k, 0.0, -6 * k, 6 * k], [2 * k, -6 * k, 6 * k, -2 * k]]
+    else:
+        cw = 21.0 / (2.0 * pi)
+        breaks = [0.0, 1.0]
+        wl = [[cw, 0.0, -10 * cw, 20 * cw, -15 * cw, 4 * cw]]
+    nb = len(wl)
+    w = np.zeros((nb, _NPOW))
+    for p, cf in enumerate(wl):
+        w[p, :len(cf)] = cf
+    f = np.zeros((nb, _NPOW + 1))
+    gR = np.zeros((nb, _NPOW))
+    gW = np.zeros((nb, _NPOW))
+    for kk in range(_NPOW - 2):  # W powers r^0..r^6
+        f[:, kk + 3] = w[:, kk] / (kk + 3)
+        gW[:, kk + 2] = w[:, kk] / (kk + 2)
+        gR[:, kk + 2] = w[:, kk] / ((kk + 3) * (kk + 2))
+    for p in range(1, nb):  # continuity of F and G_W at the breaks
+        b = breaks[p]
+        f[p, 0] = _pv(f[p - 1], b) - _pv(f[p], b)
+        gW[p, 0] = _pv(gW[p - 1], b) - _pv(gW[p], b)
+    F1 = _pv(f[nb - 1], 1.0)
+    gRi = F1 - f[:, 0]  # coefficient of 1/r in G_R
+    for p in range(1, nb):  # continuity of G_R
+        b = breaks[p]
+        gR[p, 0] = (_pv(gR[p - 1], b) + gRi[p - 1] / b) - (_pv(gR[p], b) + gRi[p] / b)
+    used = np.nonzero((np.abs(gR) + np.abs(gW)).max(axis=0)[1:] > 0)[0] + 1
+    maxp = int(used.max())
+    odd = bool(np.any(used % 2 == 1))
+    return np.asarray(breaks[1:], float), w, gR, gRi, gW, F1, maxp, odd
+
+
+def _tables():
+    nk = 3
+    BR2 = np.ones((nk, 2))  # squared outer radius of each piece
+    NB = np.zeros(nk, np.int64)
+    MAXP = np.zeros(nk, np.int64)
+    ODD = np.zeros(nk, np.int64)
+    GR = np.zeros((nk, 2, _NPOW))  # G_R polynomial per piece
+    GW = np.zeros((nk, 2, _NPOW))
+    GRI = np.zeros((nk, 2))
+    GRD = np.zeros((nk, 2, _NPOW))  # slot-folded coefficients: piece p minus piece p+1
+    GWD = np.zeros((nk, 2, _NPOW))
+    GRID = np.zeros((nk, 2))
+    GRSUM = np.zeros(nk)  # G_R polynomial of the last piece at r = 1
+    GWSUM = np.zeros(nk)
+    F1 = np.zeros(nk)
+    KPR = np.zeros((nk, 2, _NPOW + 1))  # Psi coefficient of R as a polynomial in |d| (odd kernels)
+    KPW = np.zeros((nk, 2, _NPOW + 1))  # and of ∫ W dA
+    for kid in range(nk):
+        br, w, gR, gRi, gW, f1, maxp, odd = _build(kid)
+        nb = len(br)
+        NB[kid], MAXP[kid], ODD[kid], F1[kid] = nb, maxp, int(odd), f1
+        BR2[kid, :nb] = br ** 2
+        GR[kid, :nb], GW[kid, :nb], GRI[kid, :nb] = gR, gW, gRi
+        for p in range(nb):
+            GRD[kid, p] = gR[p] - (gR[p + 1] if p + 1 < nb else 0.0)
+            GWD[kid, p] = gW[p] - (gW[p + 1] if p + 1 < nb else 0.0)
+            GRID[kid, p] = gRi[p] - (gRi[p + 1] if p + 1 < nb else 0.0)
+            KPR[kid, p, 0] = GRID[kid, p]
+            for m in range(1, _NPOW, 2):
+                KPR[kid, p, m + 1] = GRD[kid, p, m]
+                KPW[kid, p, m] = -GWD[kid, p, m]
+        GRSUM[kid] = gR[nb - 1].sum()
+        GWSUM[kid] = gW[nb - 1].sum()
+    return BR2, NB, MAXP, ODD, GR, GW, GRI, GRD, GWD, GRID, GRSUM, GWSUM, F1, KPR, KPW
+
+
+(_BR2, _NB, _MAXP, _ODD, _GR, _GW, _GRI, _GRD, _GWD, _GRID, _GRSUM, _GWSUM, _F1, _KPR, _KPW) = _tables()
+_BR = np.sqrt(_BR2)
+_INV = np.array([0.0] + [1.0 / m for m in range(1, 12)])  # 1/m
+
+
+def radial_tables(kernel):
+    """The arrays the compiled code uses for one kernel (name or id), as a tuple of copies:
+
+    (break radii squared (nb,), G_R coefficients (nb, 9) of r^0..r^8, G_R's 1/r coefficient (nb,),
+    G_W coefficients (nb, 9), W coefficients (nb, 9), F(1)).  h = 1; piece p covers
+    [sqrt(br2[p-1]), sqrt(br2[p])].
+    """
+    kid = kernel_id(kernel)
+    br, w, gR, gRi, gW, f1, _, _ = _build(kid)
+    return br ** 2, gR.copy(), gRi.copy(), gW.copy(), w.copy(), float(f1)
+
+
+# ---------------------------------------------------------------------------------------
+# one sub-triangle's in-ball interval
+# ---------------------------------------------------------------------------------------
+@numba.njit(cache=True, fastmath=False)
+def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
+    """sum_m GRD[kid,p,m] Delta D'_m and sum_m GWD[kid,p,m] Delta D'_m over t in [A, B], where D'_m is
+    D_m without its Psi part (for odd m, D_m = D'_m - |d|^m Psi; that part is summed per triangle).
+    Unrolled: even m = 2..8, odd m = 3..7 (powers the kernels use)."""
+    maxp = _MAXP[kid]
+    r2A = rA * rA
+    r2B = rB * rB
+    # even chain
+    K = B - A  # Delta K_0
+    D = ell * K  # D_2
+    sR = _GRD[kid, p, 2] * D
+    sW = _GWD[kid, p, 2] * D
+    pA = A * r2A
+    pB = B * r2B
+    K = (pB - pA + 2.0 * c2 * K) * (1.0 / 3.0)  # K_2
+    D = ell * K + d2 * D  # D_4
+    sR += _GRD[kid, p, 4] * D
+    sW += _GWD[kid, p, 4] * D
+    if maxp >= 6:
+        pA *= r2A
+        pB *= r2B
+        K = (pB - pA + 4.0 * c2 * K) * 0.2  # K_4
+        D = ell * K + d2 * D  # D_6
+        sR += _GRD[kid, p, 6] * D
+        sW += _GWD[kid, p, 6] * D
+        if maxp >= 8:
+            pA *= r2A
+            pB *= r2B
+            K = (pB - pA + 6.0 * c2 * K) * (1.0 / 7.0)  # K_6
+            D = ell * K + d2 * D  # D_8
+            sR += _GRD[kid, p, 8] * D
+            sW += _GWD[kid, p, 8] * D
+    if _ODD[kid] != 0:
+        K = dk1  # Delta K_{-1}
+        D = ell * K  # Delta D'_1 (D_1's own coefficient is 0)
+        pA = A * rA
+        pB = B * rB
+        K = (pB - pA + c2 * K) * 0.5  # K_1
+        D = ell * K + d2 * D  # D'_3
+        sR += _GRD[kid, p, 3] * D
+        sW += _GWD[kid, p, 3] * D
+        pA *= r2A
+        pB *= r2B
+        K = (pB - pA + 3.0 * c2 * K) * 0.25  # K_3
+        D = ell * K + d2 * D  # D'_5
+        sR += _GRD[kid, p, 5] * D
+        sW += _GWD[kid, p, 5] * D
+        if maxp >= 7:
+            pA *= r2A
+            pB *= r2B
+            K = (pB - pA + 5.0 * c2 * K) * (1.0 / 6.0)  # K_5
+            D = ell * K + d2 * D  # D'_7
+            sR += _GRD[kid, p, 7] * D
+            sW += _GWD[kid, p, 7] * D
+    return sR, sW
+
+
+@numba.njit(cache=True, fastmath=False)
+def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
+    """One sub-triangle (foot, a_i, a_j), signed by ell_s != 0, on the part of its edge inside the
+    ball of radius b (b2 = b^2) of kernel piece p.
+
+    Returns (ok, X, Y, PX, PY, mR, sW): X + iY has the argument Delta Psi over the interval (its
+    conjugate for a negative sub-triangle), PX + iPY the argument of the in-plane angle Delta Phi
+    (when need_phi), mR = -sig |d| (G_R moment sum), sW = sig (G_W moment sum); ok False when the
+    edge misses that ball.
+    """
+    l = abs(ell_s)
+    d2 = adv * adv
+    l2 = ell_s * ell_s
+    c2 = d2 + l2
+    if c2 >= b2:
+        return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
+    inA = uui < b2
+    inB = uuj < b2
+    if inA and inB:
+        A = t0
+        rA = ri
+        B = t1
+        rB = rj
+    else:
+        tb = math.sqrt(b2 - c2)
+        if inA:
+            A = t0
+            rA = ri
+        elif t0 >= 0.0:
+            return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
+        else:
+            A = -tb
+            rA = b
+        if inB:
+            B = t1
+            rB = rj
+        elif t1 <= 0.0:
+            return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
+        else:
+            B = tb
+            rB = b
+        if A >= B:
+            return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
+    # Psi(t) = atan2(t l (l^2 + t^2), (r + |d|)(l^2 r + |d| t^2)); the difference in one argument
+    yA = A * l * (l2 + A * A)
+    xA = (rA + adv) * (l2 * rA + adv * A * A)
+    yB = B * l * (l2 + B * B)
+    xB = (rB + adv) * (l2 * rB + adv * B * B)
+    X = xA * xB + yA * yB
+    Y = yB * xA - yA * xB
+    PX = 1.0
+    PY = 0.0
+    if need_phi:
+        PX = l2 + A * B
+        PY = l * (B - A)
+    dk1 = 0.0
+    if _ODD[kid] != 0:  # Delta asinh(t / c), without cancellation
+        if A >= 0.0:
+            dk1 = math.log((B + rB) / (A + rA))
+        elif B <= 0.0:
+            dk1 = math.log((rA - A) / (rB - B))
+        else:
+            dk1 = math.log((B + rB) * (rA - A) / c2)
+    sR, sW = _moments(A, B, rA, rB, c2, l, d2, dk1, kid, p)
+    if ell_s < 0.0:
+        return True, X, -Y, PX, -PY, adv * sR, -sW
+    return True, X, Y, PX, PY, -adv * sR, sW
+
+
+@numba.njit(cache=True, fastmath=False)
+def _octant(X, Y):
+    """The argument of X + iY to within pi/8 (octant centre), without a division."""
+    a = _PI8 if abs(Y) <= abs(X) else _3PI8
+    if X < 0.0:
+        a = math.pi - a
+    if Y < 0.0:
+        a = -a
+    return a
+
+
+@numba.njit(cache=True, fastmath=False)
+def _unwrap(PR, PI, est):
+    """The sum of the arguments of the factors of PR + i PI, given their octant estimates' sum."""
+    g = math.atan2(PI + 0.0, PR)
+    return g + _TWO_PI * math.floor((est - g) / _TWO_PI + 0.5)
+
+
+@numba.njit(cache=True, fastmath=False)
+def _poly(kid, tab, p, r):
+    out = 0.0
+    for m in range(tab.shape[2] - 1, -1, -1):
+        out = out * r + tab[kid, p, m]
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# one triangle
+# ---------------------------------------------------------------------------------------
+@numba.njit(cache=True, fastmath=False)
+def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2):
+    """(t0, t1, |height|, signed in-plane distance of the foot from the edge line) of edge i -> j
+    (unit direction ta), from the point's perpendicular offset taken at the nearer corner."""
+    t0 = ta0 * ui0 + ta1 * ui1 + ta2 * ui2
+    t1 = ta0 * uj0 + ta1 * uj1 + ta2 * uj2
+    if uui < uuj or (uui == uuj and lt):
+        w0 = ui0 - t0 * ta0
+        w1 = ui1 - t0 * ta1
+        w2 = ui2 - t0 * ta2
+    else:
+        w0 = uj0 - t1 * ta0
+        w1 = uj1 - t1 * ta1
+        w2 = uj2 - t1 * ta2
+    adv = abs(w0 * n0 + w1 * n1 + w2 * n2)
+    # mvec = n x tau (in the plane, into the triangle); ell = -mvec . w
+    mv0 = n1 * ta2 - n2 * ta1
+    mv1 = n2 * ta0 - n0 * ta2
+    mv2 = n0 * ta1 - n1 * ta0
+    ell = -(mv0 * w0 + mv1 * w1 + mv2 * w2)
+    return t0, t1, adv, ell
+
+
+@numba.njit(cache=True, fastmath=False)
+def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
+          s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side):
+    """(R_t, ∫_t W dA in units of h, dist^2) of one triangle from its corners u relative to the point
+    (units of h), unit normal n and unit edge directions s_i (a_i -> a_{i+1}); zeros and
+    dist^2 >= 1 for a triangle farther than h.  ``ltij``: corner i precedes corner j in the global
+    vertex order (used only to break exact distance ties); ``xinf`` = |x|_inf / h."""
+    uu0 = u00 * u00 + u01 * u01 + u02 * u02
+    uu1 = u10 * u10 + u11 * u11 + u12 * u12
+    uu2 = u20 * u20 + u21 * u21 + u22 * u22
+    if uu0 <= uu1 and uu0 <= uu2:
+        d = -(u00 * n0 + u01 * n1 + u02 * n2)
+        umin2 = uu0
+    elif uu1 <= uu2:
+        d = -(u10 * n0 + u11 * n1 + u12 * n2)
+        umin2 = uu1
+    else:
+        d = -(u20 * n0 + u21 * n1 + u22 * n2)
+        umin2 = uu2
+    ad = abs(d)
+    if ad >= 1.0:
+        return 0.0, 0.0, d * d
+    # per edge: t0, t1, |height| and signed in-plane distance from the nearer corner
+    t0_0, t1_0, ad_0, el_0 = _edge(u00, u01, u02, u10, u11, u12, s00, s01, s02, uu0, uu1, lt01, n0, n1, n2)
+    t0_1, t1_1, ad_1, el_1 = _edge(u10, u11, u12, u20, u21, u22, s10, s11, s12, uu1, uu2, lt12, n0, n1, n2)
+    t0_2, t1_2, ad_2, el_2 = _edge(u20, u21, u22, u00, u01, u02, s20, s21, s22, uu2, uu0, lt20, n0, n1, n2)
+    # distance to the triangle
+    if el_0 >= 0.0 and el_1 >= 0.0 and el_2 >= 0.0:
+        dist2 = d * d
+    else:
+        dist2 = _seg2(ad_0, el_0, t0_0, t1_0)
+        s = _seg2(ad_1, el_1, t0_1, t1_1)
+        if s < dist2:
+            dist2 = s
+        s = _seg2(ad_2, el_2, t0_2, t1_2)
+        if s < dist2:
+            dist2 = s
+    if dist2 >= 1.0:
+        return 0.0, 0.0, dist2
+    # side of the plane: ``side`` within rounding of it
+    sgn = 1.0 if d > 0.0 else -1.0
+    if ad < 1e-12:  # within the rounding of d itself (a few eps |u_k|): the caller's side
+        if ad <= 8.0 * _EPS * math.sqrt(umin2):
+            sgn = 1.0 if side >= 0.0 else -1.0
+    d = sgn * ad
+    # angle the triangle spans around the foot point
+    if el_0 > 0.0 and el_1 > 0.0 and el_2 > 0.0:
+        span = _TWO_PI
+    elif el_0 < 0.0 or el_1 < 0.0 or el_2 < 0.0:
+        span = 0.0
+    else:
+        span = _span(el_0, t0_0, t1_0) + _span(el_1, t0_1, t1_1) + _span(el_2, t0_2, t1_2)
+    nb = _NB[kid]
+    odd = _ODD[kid] != 0
+    umax2 = max(uu0, uu1, uu2)
+    r0 = math.sqrt(uu0)
+    r1 = math.sqrt(uu1)
+    r2 = math.sqrt(uu2)
+    pt = 0
+    if nb == 2 and ad >= 0.5:
+        pt = 1
+    # outside angles: needed only where some corner lies outside the piece's ball
+    need_last = umax2 >= _BR2[kid, nb - 1]
+    need_inner = nb == 2 and pt == 0 and umax2 >= _BR2[kid, 0]
+    R = 0.0
+    Wt = 0.0
+    sphi0 = 0.0
+    sphi1 = 0.0
+    for p in range(nb - 1, -1, -1):
+        bb2 = _BR2[kid, p]
+        bb = _BR[kid, p]
+        need_phi = need_last if p == nb - 1 else need_inner
+        PR = 1.0
+        PI = 0.0
+        eP = 0.0
+        QR = 1.0
+        QI = 0.0
+        eQ = 0.0
+        mR = 0.0
+        sW = 0.0
+        if el_0 != 0.0:
+            ok, X, Y, PX, PY, rr, ww = _interval(el_0, ad_0, t0_0, t1_0, uu0, uu1, r0, r1, bb2, bb, kid, p, need_phi)
+            if ok:
+                PR, PI = PR * X - PI * Y, PR * Y + PI * X
+                eP += _octant(X, Y)
+                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
+                eQ += _octant(PX, PY)
+                mR += rr
+                sW += ww
+        if el_1 != 0.0:
+            ok, X, Y, PX, PY, rr, ww = _interval(el_1, ad_1, t0_1, t1_1, uu1, uu2, r1, r2, bb2, bb, kid, p, need_phi)
+            if ok:
+                PR, PI = PR * X - PI * Y, PR * Y + PI * X
+                eP += _octant(X, Y)
+                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
+                eQ += _octant(PX, PY)
+                mR += rr
+                sW += ww
+        if el_2 != 0.0:
+            ok, X, Y, PX, PY, rr, ww = _interval(el_2, ad_2, t0_2, t1_2, uu2, uu0, r2, r0, bb2, bb, kid, p, need_phi)
+            if ok:
+                PR, PI = PR * X - PI * Y, PR * Y + PI * X
+                eP += _octant(X, Y)
+                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
+                eQ += _octant(PX, PY)
+                mR += rr
+                sW += ww
+        if PI != 0.0 or PR != 1.0:
+            psi = _unwrap(PR, PI, eP)  # sum over sub-triangles of sig * Delta Psi
+            if odd:
+                R += sgn * (_poly(kid, _KPR, p, ad) * psi + mR)
+                Wt += _poly(kid, _KPW, p, ad) * psi + sW
+            else:
+                R += sgn * (_GRID[kid, p] * psi + mR)
+                Wt += sW
+            if need_phi:
+                phi = _unwrap(QR, QI, eQ)
+                if p == 0:
+                    sphi0 = phi
+                else:
+                    sphi1 = phi
+    # constant radial parts over the angles outside the balls
+    if nb == 1:
+        if need_last:
+            O = span - sphi0
+            gri = _GRI[kid, 0]
+            R += (-d * (_GRSUM[kid] - _poly(kid, _GR, 0, ad)) + sgn * gri * (1.0 - ad)) * O
+            Wt += (_GWSUM[kid] - _poly(kid, _GW, 0, ad)) * O
+    else:
+        O1 = span - sphi1 if need_last else 0.0
+        gri_l = _GRI[kid, nb - 1]
+        ndG_one = -d * (_GRSUM[kid] + gri_l)
+        ndG_pt = -d * _poly(kid, _GR, pt, ad) - sgn * _GRI[kid, pt]
+        GW_pt = _poly(kid, _GW, pt, ad)
+        if need_last:
+            R += (ndG_one - ndG_pt) * O1
+            Wt += (_GWSUM[kid] - GW_pt) * O1
+        if pt == 0:
+            O0 = span - sphi0 if need_inner else 0.0
+            if O0 != O1:
+                ndG_1 = -d * _poly(kid, _GR, 1, ad) - sgn * _GRI[kid, 1]
+                R += (ndG_1 - ndG_pt) * (O0 - O1)
+                Wt += (_poly(kid, _GW, 1, ad) - GW_pt) * (O0 - O1)
+    return R, Wt, dist2
+
+
+@numba.njit(cache=True, fastmath=False)
+def _core_k(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
+            s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side):
+    return _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
+                 s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side)
+
+
+@numba.njit(cache=True, fastmath=False)
+def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
+    """All three corners beyond one face of the cube [-1, 1]^3 (then the triangle misses the ball)."""
+    return ((u00 >= 1.0 and u10 >= 1.0 and u20 >= 1.0) or (u00 <= -1.0 and u10 <= -1.0 and u20 <= -1.0)
+            or (u01 >= 1.0 and u11 >= 1.0 and u21 >= 1.0) or (u01 <= -1.0 and u11 <= -1.0 and u21 <= -1.0)
+            or (u02 >= 1.0 and u12 >= 1.0 and u22 >= 1.0) or (u02 <= -1.0 and u12 <= -1.0 and u22 <= -1.0))
+
+
+@numba.njit(cache=True, fastmath=False)
+def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
+    """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) from raw coordinates (frame on the fly)."""
+    u00 = (a0 - x0) * invh
+    u01 = (a1 - x1) * invh
+    u02 = (a2 - x2) * invh
+    u10 = (b0 - x0) * invh
+    u11 = (b1 - x1) * invh
+    u12 = (b2 - x2) * invh
+    u20 = (c0 - x0) * invh
+    u21 = (c1 - x1) * invh
+    u22 = (c2 - x2) * invh
+    if _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 2.0
+    e00 = u10 - u00
+    e01 = u11 - u01
+    e02 = u12 - u02
+    e10 = u20 - u10
+    e11 = u21 - u11
+    e12 = u22 - u12
+    e20 = u00 - u20
+    e21 = u01 - u21
+    e22 = u02 - u22
+    # normal (b - a) x (c - a) = e0 x (-e2)
+    n0 = e01 * (-e22) - e02 * (-e21)
+    n1 = e02 * (-e20) - e00 * (-e22)
+    n2 = e00 * (-e21) - e01 * (-e20)
+    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    n0 *= inv
+    n1 *= inv
+    n2 *= inv
+    i0 = 1.0 / math.sqrt(e00 * e00 + e01 * e01 + e02 * e02)
+    i1 = 1.0 / math.sqrt(e10 * e10 + e11 * e11 + e12 * e12)
+    i2 = 1.0 / math.sqrt(e20 * e20 + e21 * e21 + e22 * e22)
+    xinf = max(abs(x0), abs(x1), abs(x2)) * invh
+    R, Wt, dist2 = _core_k(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
+                           e00 * i0, e01 * i0, e02 * i0, e10 * i1, e11 * i1, e12 * i1, e20 * i2, e21 * i2, e22 * i2,
+                           lt01, lt12, lt20, xinf, kid, side)
+    return R, Wt, n0, n1, n2, dist2
+
+
+@numba.njit(cache=True, fastmath=False)
+def _seg2(adv, ell, t0, t1):
+    ts = 0.0
+    if t0 > 0.0:
+        ts = t0
+    elif t1 < 0.0:
+        ts = t1
+    return adv * adv + ell * ell + ts * ts
+
+
+@numba.njit(cache=True, fastmath=False)
+def _span(ell, t0, t1):
+    if ell == 0.0:
+        return 0.0
+    l = abs(ell)
+    a = math.atan2(l * (t1 - t0), l * l + t0 * t1)
+    return a if ell > 0.0 else -a
+
+
+# ---------------------------------------------------------------------------------------
+# public per-triangle API
+# ---------------------------------------------------------------------------------------
+@numba.njit(cache=True, fastmath=False)
+def _lexless(p0, p1, p2, q0, q1, q2):
+    if p0 != q0:
+        return p0 < q0
+    if p1 != q1:
+        return p1 < q1
+    return p2 < q2
+
+
+@numba.njit(cache=True, fastmath=False)
+def triangle_term_scalar(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, h, kernel_id, side):
+    """:func:`triangle_term` on 12 scalars (x, a, b, c); same result."""
+    invh = 1.0 / h
+    lt01 = _lexless(a0, a1, a2, b0, b1, b2)
+    lt12 = _lexless(b0, b1, b2, c0, c1, c2)
+    lt20 = _lexless(c0, c1, c2, a0, a1, a2)
+    R, Wt, n0, n1, n2, _ = _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kernel_id, side,
+                                lt01, lt12, lt20)
+    s = -Wt * invh
+    return R, s * n0, s * n1, s * n2
+
+
+@numba.njit(cache=True, fastmath=False)
+def triangle_term(x, a, b, c, h, kernel_id, side):
+    """One triangle's (R_t, gx, gy, gz): R_t(x) and its contribution -n_t ∫_{t ∩ ball} W dA to
+    grad gamma' (1/length).  x, a, b, c: length-3 float64 arrays (triangle a, b, c with the fluid
+    on the side of (b - a) x (c - a)); h support radius; kernel_id 0 poly6, 1 cubic, 2 wendland;
+    side +1.0 (fluid) / -1.0 (solid): the side whose limit is taken when x lies within rounding
+    of the triangle's plane.  Exactly (0, 0, 0, 0) for a triangle farther than h.
+    """
+    return triangle_term_scalar(x[0], x[1], x[2], a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2],
+                                h, kernel_id, side)
+
+
+# ---------------------------------------------------------------------------------------
+# sums over triangles, points on the surface
+# ---------------------------------------------------------------------------------------
+@numba.njit(cache=True, fastmath=False)
+def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
+    """(sum R_t, grad gamma' (3), min dist^2 / h^2) over ids[:n_ids] (or all faces with a
+    bounding-sphere rejection when use_all)."""
+    invh = 1.0 / h
+    R = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    best = np.inf
+    n = F.shape[0] if use_all else n_ids
+    for k in range(n):
+        t = k if use_all else ids[k]
+        if use_all:
+            dx = x0 - cen[t, 0]
+            dy = x1 - cen[t, 1]
+            dz = x2 - cen[t, 2]
+            lim = h + crad[t]
+            if dx * dx + dy * dy + dz * dz >= lim * lim:
+                continue
+        i = F[t, 0]
+        j = F[t, 1]
+        l = F[t, 2]
+        r, wt, n0, n1, n2, dist2 = _tri(x0, x1, x2, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1], V[j, 2],
+                                        V[l, 0], V[l, 1], V[l, 2], invh, kid, side, i < j, j < l, l < i)
+        R += r
+        g0 -= wt * n0
+        g1 -= wt * n1
+        g2 -= wt * n2
+        if dist2 < best:
+            best = dist2
+    return R, g0 * invh, g1 * invh, g2 * invh, best
+
+
+@numba.njit(cache=True, fastmath=False)
+def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
+    """Angle-weighted normal of the features nearest to x over the triangles within sqrt(tau2) h:
+    each triangle's normal weighted by its angle at its own nearest point (2 pi face, pi edge,
+    the corner angle at a corner). Scalar code: it allocates nothing (the runtime runs it with
+    reference counting off)."""
+    invh = 1.0 / h
+    N0 = 0.0
+    N1 = 0.0
+    N2 = 0.0
+    n = F.shape[0] if use_all else n_ids
+    for k in range(n):
+        t = k if use_all else ids[k]
+        if use_all:
+            dx = x0 - cen[t, 0]
+            dy = x1 - cen[t, 1]
+            dz = x2 - cen[t, 2]
+            lim = h + crad[t]
+            if dx * dx + dy * dy + dz * dz >= lim * lim:
+                continue
+        # corners relative to x, in units of h
+        ux = ((V[F[t, 0], 0] - x0) * invh, (V[F[t, 1], 0] - x0) * invh, (V[F[t, 2], 0] - x0) * invh)
+        uy = ((V[F[t, 0], 1] - x1) * invh, (V[F[t, 1], 1] - x1) * invh, (V[F[t, 2], 1] - x1) * invh)
+        uz = ((V[F[t, 0], 2] - x2) * invh, (V[F[t, 1], 2] - x2) * invh, (V[F[t, 2], 2] - x2) * invh)
+        ax, ay, az = ux[1] - ux[0], uy[1] - uy[0], uz[1] - uz[0]
+        bx, by, bz = ux[2] - ux[0], uy[2] - uy[0], uz[2] - uz[0]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+        nx, ny, nz = nx / ln, ny / ln, nz / ln
+        # nearest point: face interior, edge interior or a corner
+        best = np.inf
+        kind = 0
+        which = 0
+        inside = True
+        for c in range(3):
+            d = (c + 1) % 3
+            ex, ey, ez = ux[d] - ux[c], uy[d] - uy[c], uz[d] - uz[c]
+            L2 = ex * ex + ey * ey + ez * ez
+            s = -(ux[c] * ex + uy[c] * ey + uz[c] * ez) / L2
+            s = min(max(s, 0.0), 1.0)
+            px, py, pz = ux[c] + s * ex, uy[c] + s * ey, uz[c] + s * ez
+            q2 = px * px + py * py + pz * pz
+            # (edge) x (point - corner) is along +n when x is inside
+            sx = ey * -uz[c] - ez * -uy[c]
+            sy = ez * -ux[c] - ex * -uz[c]
+            sz = ex * -uy[c] - ey * -ux[c]
+            if sx * nx + sy * ny + sz * nz < 0.0:
+                inside = False
+            if q2 < best:
+                best = q2
+                if s <= 0.0:
+                    kind, which = 2, c
+                elif s >= 1.0:
+                    kind, which = 2, d
+                else:
+                    kind, which = 1, c
+        dn = -(ux[0] * nx + uy[0] * ny + uz[0] * nz)
+        if inside:
+            best = dn * dn
+            kind = 0
+        if best >= tau2:
+            continue
+        if kind == 0:
+            wgt = _TWO_PI
+        elif kind == 1:
+            wgt = math.pi
+        else:
+            o, p = (which + 1) % 3, (which + 2) % 3
+            ox, oy, oz = ux[o] - ux[which], uy[o] - uy[which], uz[o] - uz[which]
+            ix, iy, iz = ux[p] - ux[which], uy[p] - uy[which], uz[p] - uz[which]
+            cx, cy, cz = oy * iz - oz * iy, oz * ix - ox * iz, ox * iy - oy * ix
+            wgt = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ox * ix + oy * iy + oz * iz)
+        N0 += wgt * nx
+        N1 += wgt * ny
+        N2 += wgt * nz
+    return N0, N1, N2
+
+
+@numba.njit(cache=True, fastmath=False)
+def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
+    ind = 1.0 if inside else 0.0
+    side = -1.0 if inside else 1.0
+    R, g0, g1, g2, best = _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side)
+    tau = 1e-11 + 1e3 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
+    if best >= tau * tau:
+        return ind + R, g0, g1, g2
+    # on the surface (within rounding): mean of the two sides along the pseudo-normal
+    N0, N1, N2 = _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau * tau)
+    nn = math.sqrt(N0 * N0 + N1 * N1 + N2 * N2)
+    if nn > 0.0:
+        s = 100.0 * tau * h / nn
+        Rp, gp0, gp1, gp2, bp = _sum(x0 + s * N0, x1 + s * N1, x2 + s * N2, ids, n_ids, use_all, V, F,
+                                     cen, crad, h, kid, 1.0)
+        Rm, gm0, gm1, gm2, bm = _sum(x0 - s * N0, x1 - s * N1, x2 - s * N2, ids, n_ids, use_all, V, F,
+                                     cen, crad, h, kid, -1.0)
+        clear = (5.0 * tau) ** 2
+        if bp > clear and bm > clear:
+            return 0.5 * (Rp + 1.0 + Rm), 0.5 * (gp0 + gm0), 0.5 * (gp1 + gm1), 0.5 * (gp2 + gm2)
+    # pragma: no cover - a surface folded onto itself within 1e-9 h: the one-sided value
+    return ind + R, g0, g1, g2
+
+
+_EMPTY2 = np.zeros((1, 3))
+_EMPTY1 = np.zeros(1)
+
+
+@numba.njit(cache=True, fastmath=False)
+def solid_fraction9(x0, x1, x2, tri_ids, n_tri, V, F, h, kernel_id, inside):
+    """:func:`solid_fraction` with the point as three scalars."""
+    return _value(x0, x1, x2, tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, inside)
+
+
+@numba.njit(cache=True, fastmath=False)
+def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
+    """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x (length-3 float64) from the triangles
+    F[tri_ids[:n_tri]] (faces (M,3) int64 of vertices V (N,3) float64; a superset of those within
+    h is fine) plus the indicator ind = 1 if ``inside`` (x in the solid) else 0.  Points within
+    ~1e-11 h of the surface get the continuous two-sided value (``inside`` is then irrelevant).
+    """
+    return _value(x[0], x[1], x[2], tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, inside)
+
+
+@numba.njit(cache=True, parallel=True)
+def solid_fraction_batch(points, V, F, h, kernel_id, inside_flags):
+    """(gamma' (P,), grad gamma' (P,3)) at points (P,3) float64, brute force over all faces (tests,
+    bench), with a bounding-sphere rejection; ``inside_flags`` (P,) bool: the solid indicator of
+    each point; ``kernel_id`` an int (see :func:`kernel_id`)."""
+    P = points.shape[0]
+    M = F.shape[0]
+    cen = np.empty((M, 3))
+    crad = np.empty(M)
+    for t in prange(M):
+        r2 = 0.0
+        for k in range(3):
+            cen[t, k] = (V[F[t, 0], k] + V[F[t, 1], k] + V[F[t, 2], k]) / 3.0
+        for c in range(3):
+            q = 0.0
+            for k in range(3):
+                q += (V[F[t, c], k] - cen[t, k]) ** 2
+            r2 = max(r2, q)
+        crad[t] = math.sqrt(r2) * (1.0 + 1e-12) + 1e-300
+    vals = np.empty(P)
+    grads = np.empty((P, 3))
+    ids = np.zeros(1, np.int64)
+    for p in prange(P):
+        v, g0, g1, g2 = _value(points[p, 0], points[p, 1], points[p, 2], ids, 0, True, V, F, cen, crad, h,
+                               kernel_id, inside_flags[p])
+        vals[p] = v
+        grads[p, 0] = g0
+        grads[p, 1] = g1
+        grads[p, 2] = g2
+    return vals, grads

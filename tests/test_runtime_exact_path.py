@@ -1,0 +1,211 @@
+"""The compiled exact per-triangle path (sphprep.runtime.exact_path) against the numpy exact reference.
+
+Truth: ``Reference(vertices, faces, h, kernel)`` (closed-form per-triangle integrals, ~1e-14) and the
+closed-form plane integral S1.  The solid indicator passed to the compiled path comes from an
+independent winding number (Van Oosterom-Strackee, computed here), never from the values compared.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import meshgen
+from sphprep.runtime import exact_path as ep
+
+try:  # the package is being reorganised; accept either home of the reference
+    from sphprep.exact.reference import Reference
+except ImportError:  # pragma: no cover
+    from sphprep.reference import Reference
+try:
+    from sphprep.exact.integrals import S1, dS1
+except ImportError:  # pragma: no cover
+    from sphprep.integrals import S1, dS1
+
+KERNELS = ["poly6", "cubic", "wendland"]
+TOL = 1e-12
+
+
+def winding(points, V, F):
+    """Generalised winding number (solid angles / 4 pi) of the oriented triangles at the points."""
+    t = V[F]
+    out = np.zeros(len(points))
+    for s in range(0, len(points), 256):
+        r = t[None] - points[s:s + 256, None, None, :]
+        a, b, c = r[..., 0, :], r[..., 1, :], r[..., 2, :]
+        la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+        num = np.einsum("...i,...i", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("...i,...i", a, b) * lc + np.einsum("...i,...i", a, c) * lb
+               + np.einsum("...i,...i", b, c) * la)
+        out[s:s + 256] = (2.0 * np.arctan2(num, den)).sum(axis=1) / (4.0 * np.pi)
+    return out
+
+
+def inside_flags(points, V, F):
+    """Solid indicator from the winding number: w = 1 in an obstacle's solid, w = -1 in a container's
+    fluid (faces reversed), 0 elsewhere; the orientation comes from the signed volume."""
+    w = winding(points, V, F)
+    k = np.rint(w)
+    assert np.all(np.abs(w - k) < 1e-6), "winding number not near an integer (point too close to the surface)"
+    t = V[F]
+    obstacle = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() > 0
+    return k > 0.5 if obstacle else k > -0.5
+
+
+def torus():
+    import trimesh
+
+    m = trimesh.creation.torus(1.0, 0.4, major_sections=20, minor_sections=10)
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+
+
+MESHES = {
+    "icosphere": (lambda: meshgen.icosphere(2, 1.0), 0.45),
+    "box": (lambda: meshgen.box((0, 0, 0), (1.0, 0.8, 0.6)), 0.35),
+    "torus": (torus, 0.3),
+}
+
+
+def surface_points(V, F, n, rng):
+    """Random points on the faces and their normals."""
+    f = rng.integers(0, len(F), n)
+    u, v = rng.random(n), rng.random(n)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    a, b, c = V[F[f, 0]], V[F[f, 1]], V[F[f, 2]]
+    p = a + u[:, None] * (b - a) + v[:, None] * (c - a)
+    nrm = np.cross(b - a, c - a)
+    return p, nrm / np.linalg.norm(nrm, axis=1)[:, None]
+
+
+def compare(V, F, h, kernel, P):
+    ref = Reference(V, F, h, kernel)
+    want = ref.gamma_solid(P)
+    want_g = -ref.gamma_gradient(P)  # grad gamma' = -grad gamma
+    ins = inside_flags(P, V, F)
+    got, got_g = ep.solid_fraction_batch(P, V, F, h, ep.kernel_id(kernel), ins)
+    return np.abs(got - want).max(), np.abs(got_g - want_g).max() * h
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("name", list(MESHES))
+def test_random_points_match_reference(name, kernel):
+    make, h = MESHES[name]
+    V, F = make()
+    rng = np.random.default_rng(7)
+    p, nrm = surface_points(V, F, 300, rng)
+    P = p + nrm * rng.uniform(-1.5 * h, 1.5 * h, len(p))[:, None] + rng.normal(scale=0.05 * h, size=p.shape)
+    for FF in (F, F[:, ::-1].copy()):  # obstacle, container
+        ev, eg = compare(V, FF, h, kernel, P)
+        assert ev <= TOL and eg <= TOL, (name, kernel, ev, eg)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_points_near_faces_edges_vertices(kernel):
+    """Points 1e-9 h (and 1e-6 h) off faces, edges and vertices, on both sides (random directions:
+    this includes points of the fluid that lie ~1e-14 h behind the plane of one face of an edge)."""
+    rng = np.random.default_rng(3)
+    for name in ("box", "icosphere", "torus"):
+        make, h = MESHES[name]
+        V, F = make()
+        p, nrm = surface_points(V, F, 40, rng)
+        E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        e = E[rng.integers(0, len(E), 100)]
+        s = rng.random(100)[:, None]
+        pe = V[e[:, 0]] + s * (V[e[:, 1]] - V[e[:, 0]])
+        pv = V[rng.integers(0, len(V), 20)]
+        base = np.concatenate([p, pe, pv])
+        dirs = rng.normal(size=base.shape)
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        P = np.concatenate([base + 1e-9 * h * dirs, base - 1e-9 * h * dirs, base + 1e-6 * h * dirs,
+                            p + 1e-9 * h * nrm, p - 1e-9 * h * nrm])
+        for FF in (F, F[:, ::-1].copy()):
+            ev, eg = compare(V, FF, h, kernel, P)
+            assert ev <= TOL and eg <= TOL, (name, kernel, ev, eg)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_point_exactly_on_a_face_takes_the_limit(kernel):
+    """On a face, either inside flag gives the value of the reference 1e-9 h to that side."""
+    V, F = meshgen.box((0, 0, 0), (1.0, 1.0, 1.0))
+    h = 0.4
+    ref = Reference(V, F, h, kernel)
+    kid = ep.kernel_id(kernel)
+    ids = np.arange(len(F), dtype=np.int64)
+    for x, n in (([0.3, 0.45, 1.0], [0, 0, 1.0]), ([1.0, 0.2, 0.7], [1.0, 0, 0]), ([0.5, 0.0, 0.5], [0, -1.0, 0])):
+        x, n = np.array(x), np.array(n)
+        for inside in (False, True):
+            side = -1.0 if inside else 1.0
+            want = ref.gamma_solid((x + side * 1e-9 * h * n)[None])[0]
+            got = ep.solid_fraction(x, ids, len(ids), V, F, h, kid, inside)
+            assert abs(got[0] - want) < 1e-8
+        # the per-triangle jump: R(fluid side) - R(solid side) = 1 on the face's own triangle
+        t = [k for k in range(len(F)) if np.allclose(np.cross(V[F[k, 1]] - V[F[k, 0]], V[F[k, 2]] - V[F[k, 0]]) @ n,
+                                                     np.linalg.norm(np.cross(V[F[k, 1]] - V[F[k, 0]],
+                                                                             V[F[k, 2]] - V[F[k, 0]])))]
+        jumps = [ep.triangle_term(x, V[F[k, 0]], V[F[k, 1]], V[F[k, 2]], h, kid, 1.0)[0]
+                 - ep.triangle_term(x, V[F[k, 0]], V[F[k, 1]], V[F[k, 2]], h, kid, -1.0)[0] for k in t]
+        assert abs(sum(jumps) - 1.0) < 1e-12
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_large_triangle_is_the_plane_S1(kernel):
+    """One triangle much larger than h: ind + R_t = S1(d), gradient = dS1/dd n."""
+    h = 0.7
+    a, b, c = np.array([-300.0, -300.0, 0.0]), np.array([300.0, -300.0, 0.0]), np.array([0.0, 400.0, 0.0])
+    kid = ep.kernel_id(kernel)
+    for dd in np.concatenate([np.linspace(-1.2, 1.2, 49), [1e-12, -1e-12, 0.999999, -0.999999]]) * h:
+        x = np.array([0.37, -1.3, dd])
+        R, gx, gy, gz = ep.triangle_term(x, a, b, c, h, kid, 1.0 if dd >= 0 else -1.0)
+        ind = 1.0 if dd < 0 else 0.0
+        assert abs(ind + R - S1(dd, kernel, h)) < 1e-13
+        assert abs(gz - dS1(dd, kernel, h)) * h < 1e-12 and gx == pytest.approx(0, abs=1e-13) and abs(gy) < 1e-13
+    # exactly on the plane: the side decides, the two limits differ by the full jump 1
+    x = np.array([0.1, 0.2, 0.0])
+    Rp = ep.triangle_term(x, a, b, c, h, kid, 1.0)[0]
+    Rm = ep.triangle_term(x, a, b, c, h, kid, -1.0)[0]
+    assert abs(Rp - S1(0.0, kernel, h)) < 1e-13 and abs(1.0 + Rm - S1(0.0, kernel, h)) < 1e-13
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_far_triangles_give_exactly_zero(kernel):
+    kid = ep.kernel_id(kernel)
+    h = 0.5
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        tri = rng.normal(size=(3, 3))
+        # a point at distance in (h, 1.01 h) from the triangle: from its nearest point, outward
+        bary = rng.dirichlet([1, 1, 1])
+        q = bary @ tri
+        nrm = np.cross(tri[1] - tri[0], tri[2] - tri[0])
+        nrm /= np.linalg.norm(nrm)
+        x = q + nrm * h * (1.0 + 1e-12 + 0.01 * rng.random())
+        out = ep.triangle_term(x, tri[0], tri[1], tri[2], h, kid, 1.0)
+        assert out == (0.0, 0.0, 0.0, 0.0)
+        # beyond an edge's end: distance to the corner > h
+        x = tri[0] + (tri[0] - tri.mean(axis=0)) / np.linalg.norm(tri[0] - tri.mean(axis=0)) * h * 3.0
+        dist = min(np.linalg.norm(x - t) for t in tri)
+        if dist > h * 1.5:
+            out = ep.triangle_term(x, tri[0], tri[1], tri[2], h, kid, 1.0)
+            assert out[0] == 0.0
+
+
+def test_solid_fraction_subset_and_api():
+    """solid_fraction over a candidate superset = the batch result; kernel ids; radial tables."""
+    V, F = meshgen.icosphere(2, 1.0)
+    h = 0.4
+    rng = np.random.default_rng(5)
+    P = rng.normal(size=(50, 3))
+    P = P / np.linalg.norm(P, axis=1)[:, None] * rng.uniform(0.7, 1.3, (50, 1))
+    ins = inside_flags(P, V, F)
+    vals, grads = ep.solid_fraction_batch(P, V, F, h, 0, ins)
+    cen = V[F].mean(axis=1)
+    for k in range(len(P)):
+        ids = np.nonzero(np.linalg.norm(cen - P[k], axis=1) < 2.0 * h)[0].astype(np.int64)  # superset
+        ids = np.concatenate([ids, np.zeros(5, np.int64)])  # trailing entries beyond n_tri are ignored
+        g = ep.solid_fraction(P[k], ids, len(ids) - 5, V, F, h, 0, bool(ins[k]))
+        assert abs(g[0] - vals[k]) < 1e-14 and np.abs(np.array(g[1:]) - grads[k]).max() < 1e-12
+    assert ep.kernel_id("Wendland") == 2 and ep.kernel_id(1) == 1
+    with pytest.raises(Exception):
+        ep.kernel_id("gauss")
+    br2, gR, gRi, gW, w, F1 = ep.radial_tables("cubic")
+    assert gR.shape == (2, 9) and F1 == pytest.approx(1.0 / (4.0 * np.pi), rel=1e-14)
