@@ -1,0 +1,465 @@
+"""Algorithm 1 for one particle, compiled, with the choice between the table path and the exact path.
+
+``gamma_point(m, x0, x1, x2, work)`` is the whole per-particle computation (docs/runtime.md):
+
+1. the triangles within h of x, from the BVH; none: gamma' is the solid indicator (path FAR);
+2. the side of x (solid or fluid) from the nearest of them and its pseudo-normal;
+3. the active facets, shared edges and vertex residuals; the TABLE path serves x when every
+   vertex in reach has a residual table, the active facets form one sheet, none of them is
+   flagged non-planar, and the lists fit the work arrays; otherwise the EXACT path integrates
+   the triangles within h in closed form (exact_path.py);
+4. TABLE: the net form of docs/method.md §4 from the particle's own side, plus the vertex
+   residuals C_v = |cone_v| - core_v (§5), each core formed with the same rules.
+
+``m`` is the :class:`~sphprep.runtime.model.Model` (plain arrays), ``work`` a :class:`Work` of
+scratch arrays owned by the calling thread (``evaluate.new_work``). A solver's own ``@njit`` loop may call
+:func:`gamma_point` directly (README, "Calling the runtime from compiled code").
+"""
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from .table_blocks import NO_TABLE, cone, edge, plane
+from .bvh import STACK, _inside9, ball_items, nearest_face
+from .distance import _ray2, closest_on_triangle9
+from .exact_path import solid_fraction9
+
+#: paths, as reported per particle in the diagnostics
+FAR, TABLE, EXACT = 0, 1, 2
+#: returned instead of a path when ``work.tri`` is too small (n_planes then holds the size needed)
+GROW = -1
+
+#: capacity of the per-particle feature lists; a particle that needs more takes the exact path
+CAP = 64
+
+
+class Work(NamedTuple):
+    """Scratch arrays for one thread (see :func:`new_work`)."""
+
+    tri: np.ndarray        # candidate triangles from the BVH (grown by the caller when needed)
+    kept: np.ndarray       # triangles within h
+    kept_d2: np.ndarray    # and their squared distances
+    fac: np.ndarray        # active facets (scene ids)
+    fac_d: np.ndarray      # signed distance to each active facet's plane
+    fac_dist: np.ndarray   # distance to the facet polygon
+    weight: np.ndarray     # 1 - b_p
+    label: np.ndarray      # sheet label
+    edg: np.ndarray        # active shared edges (scene ids)
+    edg_a: np.ndarray      # local index of each edge's first facet
+    edg_b: np.ndarray      # and second facet
+    verts: np.ndarray      # vertex candidates from the vertex BVH
+    vsel: np.ndarray       # vertices whose residual reaches x
+    # cone scratch, one entry per sector/ray of the vertex being summed
+    c_d: np.ndarray
+    c_sec: np.ndarray
+    c_ray: np.ndarray
+    c_w: np.ndarray
+    c_lab: np.ndarray
+    c_link: np.ndarray
+    stack: np.ndarray      # BVH traversal stacks
+    stack_d2: np.ndarray
+    x: np.ndarray          # the particle, for the exact path
+
+
+@numba.njit(cache=True, inline="always")
+def _root(label, i):
+    while label[i] != i:
+        label[i] = label[label[i]]
+        i = label[i]
+    return i
+
+
+@numba.njit(cache=True, inline="always")
+def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, angle):
+    """Squared distance to the infinite sector at apex a from ray r0 to r1 about nrm."""
+    rx, ry, rz = x0 - a0, x1 - a1, x2 - a2
+    d = rx * nrm[0] + ry * nrm[1] + rz * nrm[2]
+    ex = nrm[1] * r0[2] - nrm[2] * r0[1]
+    ey = nrm[2] * r0[0] - nrm[0] * r0[2]
+    ez = nrm[0] * r0[1] - nrm[1] * r0[0]
+    phi = math.atan2(rx * ex + ry * ey + rz * ez, rx * r0[0] + ry * r0[1] + rz * r0[2])
+    if phi < 0.0:
+        phi += 2.0 * math.pi
+    if phi <= angle:
+        return d * d
+    d0 = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
+    d1 = _ray2(x0, x1, x2, a0, a1, a2, r1[0], r1[1], r1[2])
+    return min(d0, d1)
+
+
+@numba.njit(cache=True)
+def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_angle, vertex_edges, edge_convex, edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip,
+              c_d, c_sec, c_ray, c_w, c_lab, c_link):
+    """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``.
+
+    Returns (side value, gradient, some sector active). Mirrors the scene-level sum exactly,
+    so that C_v = |cone_v| - core_v cancels the core's jumps (docs/method.md §5).
+    """
+    h2 = h * h
+    j0 = vertex_offsets[s]
+    n = vertex_offsets[s + 1] - j0
+    a0, a1, a2 = vertex_position[s, 0], vertex_position[s, 1], vertex_position[s, 2]
+    sf = -1.0 if flip else 1.0
+    n_act = 0
+    behind = False
+    for k in range(n):
+        j = j0 + k
+        nrm = facet_normal[vertex_facets[j]]
+        c_d[k] = (x0 - a0) * nrm[0] + (x1 - a1) * nrm[1] + (x2 - a2) * nrm[2]
+        r0 = vertex_rays[j]
+        r1 = vertex_rays[j0 + (k + 1) % n]
+        c_sec[k] = _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, vertex_sector_angle[j])
+        c_ray[k] = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
+        c_w[k] = 1.0
+        c_lab[k] = k
+        if c_sec[k] < h2:
+            n_act += 1
+            if c_d[k] < 0.0:
+                behind = True
+    if n_act == 0:
+        return 0.0, 0.0, 0.0, 0.0, False
+    value = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    # rays: ray k lies between sector k-1 and sector k; it counts when both sectors are active
+    for k in range(n):
+        kp = (k - 1 + n) % n
+        c_link[k] = c_ray[k] < h2 and c_sec[k] < h2 and c_sec[kp] < h2 and n > 1
+        if not c_link[k]:
+            continue
+        e = vertex_edges[j0 + k]
+        convex = edge_convex[e] != flip
+        sign = 1.0 if convex else -1.0
+        s2, d1, d2 = edge(edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * c_d[kp], sf * c_d[k])
+        na = facet_normal[vertex_facets[j0 + kp]]
+        nb = facet_normal[vertex_facets[j0 + k]]
+        value += sign * s2
+        c = sign * sf
+        g0 += c * (d1 * na[0] + d2 * nb[0])
+        g1 += c * (d1 * na[1] + d2 * nb[1])
+        g2 += c * (d1 * na[2] + d2 * nb[2])
+        if convex:
+            c_w[k] -= 1.0
+            c_w[kp] -= 1.0
+        ra = _root(c_lab, kp)
+        rb = _root(c_lab, k)
+        if ra != rb:
+            c_lab[max(ra, rb)] = min(ra, rb)
+    for k in range(n):
+        if c_sec[k] >= h2:
+            continue
+        s1, ds1 = plane(plane_values, plane_slopes, plane_lo, plane_step, h, sf * c_d[k])
+        nrm = facet_normal[vertex_facets[j0 + k]]
+        value += c_w[k] * s1
+        c = c_w[k] * ds1 * sf
+        g0 += c * nrm[0]
+        g1 += c * nrm[1]
+        g2 += c * nrm[2]
+    # the sheet rule: only needed when two or more sectors are active and one sees x from behind
+    if n_act >= 2 and behind:
+        n_sheets = 0
+        s_other = 0.0
+        best_dist = np.inf
+        best_s = False
+        for k in range(n):
+            if c_sec[k] >= h2 or _root(c_lab, k) != k:
+                continue
+            # sheet rooted at k: its nearest sector, and its nearest linked ray for the tie rule
+            sd = np.inf
+            sk = -1
+            for q in range(n):
+                if c_sec[q] < h2 and _root(c_lab, q) == k and c_sec[q] < sd:
+                    sd = c_sec[q]
+                    sk = q
+            inside_sheet = c_d[sk] < 0.0
+            rd = np.inf
+            rk = -1
+            for q in range(n):
+                if c_link[q] and _root(c_lab, q) == k and c_ray[q] < rd:
+                    rd = c_ray[q]
+                    rk = q
+            if rk >= 0 and math.sqrt(rd) <= math.sqrt(sd) * (1.0 + 1e-9) + 1e-300:
+                da = c_d[(rk - 1 + n) % n] < 0.0
+                db = c_d[rk] < 0.0
+                if edge_convex[vertex_edges[j0 + rk]]:
+                    inside_sheet = da and db
+                else:
+                    inside_sheet = da or db
+            n_sheets += 1
+            if sd < best_dist:
+                if n_sheets > 1 and best_s:
+                    s_other += 1.0
+                best_dist = sd
+                best_s = inside_sheet
+            elif inside_sheet:
+                s_other += 1.0
+        if flip:
+            value -= (n_sheets - 1) - s_other
+        else:
+            value -= s_other
+    return value, g0, g1, g2, True
+
+
+@numba.njit(cache=True, _nrt=False)
+def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal, vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets, facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position, vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach, vertex_kind, vertex_shape, vertex_rotation, vertex_octants, vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo, vtx_item_hi, vtx_order, plane_values, plane_slopes, plane_lo, plane_step, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, octant, octant_lo, octant_step, shapes, shape_lo, shape_step, shape_radius,
+                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, verts, vsel, c_d, c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, x,
+                   points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
+                   out_edges, out_vertices, out_inside):
+    """Particles start..stop-1 of ``points`` (world frame; world = rotation @ body + translation):
+    gamma (clamped to [0, 1]) into ``out_gamma``, d gamma/dx into ``out_grad`` if it is (N,3) (not
+    (0,3)), and the diagnostics if ``out_path`` is (N,). The model's and the work's arrays are plain
+    arguments and reference counting is off (``_nrt=False``), so nothing is unpacked, counted or
+    allocated per particle. Returns -1 when done, or the index of the first particle whose
+    triangles did not fit in ``tri`` (``n_planes[0]`` of the caller's retry then needs
+    :func:`needed_triangles`), so that the caller grows the work arrays and resumes there.
+    """
+    n_pts = points.shape[0]
+    want_grad = out_grad.shape[0] == n_pts
+    want_diag = out_path.shape[0] == n_pts
+    RR = rotation
+    TT = translation
+    for ip in range(start, stop):
+        # body frame: R^T (x - t)
+        y0 = points[ip, 0] - TT[0]
+        y1 = points[ip, 1] - TT[1]
+        y2 = points[ip, 2] - TT[2]
+        x0 = RR[0, 0] * y0 + RR[1, 0] * y1 + RR[2, 0] * y2
+        x1 = RR[0, 1] * y0 + RR[1, 1] * y1 + RR[2, 1] * y2
+        x2 = RR[0, 2] * y0 + RR[1, 2] * y1 + RR[2, 2] * y2
+        while True:  # one pass; each outcome sets the r_* results and breaks
+
+            h2 = h * h
+            n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
+                                tri_item_hi, tri_order, x0, x1, x2, h, tri, stack)
+            if n_cand > tri.shape[0]:
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, GROW, n_cand, 0, 0, False
+                break
+            n_kept = 0
+            best = np.inf
+            bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
+            V = vertices
+            for i in range(n_cand):
+                t = tri[i]
+                f = faces[t]
+                d2, region, k, qx, qy, qz = closest_on_triangle9(
+                    x0, x1, x2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1], V[f[1], 2],
+                    V[f[2], 0], V[f[2], 1], V[f[2], 2])
+                if d2 < h2:
+                    kept[n_kept] = t
+                    kept_d2[n_kept] = d2
+                    n_kept += 1
+                    if d2 < best:
+                        best = d2
+                        bf, br, bk, bqx, bqy, bqz = t, region, k, qx, qy, qz
+            if n_kept == 0:
+                bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
+                                                               tri_node_count, tri_item_lo, tri_item_hi, tri_order,
+                                                               V, faces, x0, x1, x2, np.inf, stack, stack_d2)
+                inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
+                                  vertex_pseudonormal, faces)
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
+                break
+            inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
+                              vertex_pseudonormal, faces)
+
+            # active facets, each with its nearest triangle distance
+            cap = fac.shape[0]
+            nf = 0
+            exact = False
+            for i in range(n_kept):
+                p = face_facet[kept[i]]
+                d2 = kept_d2[i]
+                found = -1
+                for a in range(nf):
+                    if fac[a] == p:
+                        found = a
+                        break
+                if found >= 0:
+                    if d2 < fac_dist[found]:
+                        fac_dist[found] = d2
+                    continue
+                if nf == cap or facet_exact[p]:
+                    exact = True
+                    break
+                fac[nf] = p
+                fac_dist[nf] = d2
+                nrm = facet_normal[p]
+                fac_d[nf] = x0 * nrm[0] + x1 * nrm[1] + x2 * nrm[2] - facet_offset[p]
+                weight[nf] = 1.0
+                label[nf] = nf
+                nf += 1
+
+            # active shared edges: both facets active, segment within h
+            ne = 0
+            if not exact:
+                ecap = edg.shape[0]
+                for a in range(nf):
+                    p = fac[a]
+                    for q in range(facet_edge_offsets[p], facet_edge_offsets[p + 1]):
+                        e = facet_edges[q]
+                        if edge_facets[e, 0] != p:
+                            continue  # each edge once, from its first facet
+                        other = edge_facets[e, 1]
+                        b = -1
+                        for c in range(nf):
+                            if fac[c] == other:
+                                b = c
+                                break
+                        if b < 0:
+                            continue
+                        p0 = edge_points[e, 0]
+                        p1 = edge_points[e, 1]
+                        ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+                        L2 = ux * ux + uy * uy + uz * uz
+                        tt = ((x0 - p0[0]) * ux + (x1 - p0[1]) * uy + (x2 - p0[2]) * uz) / L2 if L2 > 0 else 0.0
+                        tt = min(max(tt, 0.0), 1.0)
+                        dx, dy, dz = x0 - p0[0] - tt * ux, x1 - p0[1] - tt * uy, x2 - p0[2] - tt * uz
+                        if dx * dx + dy * dy + dz * dz >= h2:
+                            continue
+                        if ne == ecap:
+                            exact = True
+                            break
+                        edg[ne] = e
+                        edg_a[ne] = a
+                        edg_b[ne] = b
+                        ne += 1
+                        ra = _root(label, a)
+                        rb = _root(label, b)
+                        if ra != rb:
+                            label[max(ra, rb)] = min(ra, rb)
+                    if exact:
+                        break
+            if not exact:
+                roots = 0
+                for a in range(nf):
+                    if _root(label, a) == a:
+                        roots += 1
+                if roots > 1:
+                    # several sheets within h: exact on the tables only while x sees none of them from
+                    # behind (then their back half-spaces are disjoint in the ball); thin walls, plate
+                    # rims and gaps seen from behind take the exact path
+                    for a in range(nf):
+                        if fac_d[a] < 0.0:
+                            exact = True
+                            break
+
+            # vertices whose residual reaches x; one without a table sends x to the exact path
+            nv = 0
+            if not exact:
+                n_vc = ball_items(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
+                                  vtx_item_hi, vtx_order, x0, x1, x2, 1e-9 * h, verts, stack)
+                if n_vc > verts.shape[0]:
+                    exact = True
+                else:
+                    for i in range(n_vc):
+                        s = verts[i]
+                        dx = x0 - vertex_position[s, 0]
+                        dy = x1 - vertex_position[s, 1]
+                        dz = x2 - vertex_position[s, 2]
+                        if dx * dx + dy * dy + dz * dz >= vertex_reach[s] ** 2:
+                            continue
+                        if vertex_kind[s] == NO_TABLE:
+                            exact = True
+                            break
+                        vsel[nv] = s
+                        nv += 1
+            if not exact and exact_cost > 0.0:
+                # per-triangle integration beats many vertex terms (curved meshes with scene tables)
+                cost = nf + 2.0 * ne
+                for i in range(nv):
+                    s = vsel[i]
+                    cost += 8.0 + 4.0 * (vertex_offsets[s + 1] - vertex_offsets[s])
+                exact = cost > exact_cost * n_kept
+
+            if exact:
+                v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
+                break
+
+            # TABLE: net form from the particle's own side
+            flip = inside
+            sf = -1.0 if flip else 1.0
+            value = 0.0
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+            for j in range(ne):
+                e = edg[j]
+                a = edg_a[j]
+                b = edg_b[j]
+                convex = edge_convex[e] != flip
+                sign = 1.0 if convex else -1.0
+                s2, d1, d2 = edge(edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * fac_d[a], sf * fac_d[b])
+                na = facet_normal[fac[a]]
+                nb = facet_normal[fac[b]]
+                value += sign * s2
+                c = sign * sf
+                g0 += c * (d1 * na[0] + d2 * nb[0])
+                g1 += c * (d1 * na[1] + d2 * nb[1])
+                g2 += c * (d1 * na[2] + d2 * nb[2])
+                if convex:
+                    weight[a] -= 1.0
+                    weight[b] -= 1.0
+            for a in range(nf):
+                s1, ds1 = plane(plane_values, plane_slopes, plane_lo, plane_step, h, sf * fac_d[a])
+                nrm = facet_normal[fac[a]]
+                value += weight[a] * s1
+                c = weight[a] * ds1 * sf
+                g0 += c * nrm[0]
+                g1 += c * nrm[1]
+                g2 += c * nrm[2]
+            n_res = 0
+            for i in range(nv):
+                s = vsel[i]
+                core, c0, c1, c2, active = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_angle, vertex_edges, edge_convex, edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip, c_d, c_sec, c_ray, c_w, c_lab, c_link)
+                if not active:
+                    continue
+                cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step, vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2)
+                if flip:
+                    cv = 1.0 - cv
+                    v0, v1, v2 = -v0, -v1, -v2
+                value += cv - core
+                g0 += v0 - c0
+                g1 += v1 - c1
+                g2 += v2 - c2
+                n_res += 1
+            if flip:
+                value = 1.0 - value
+                g0, g1, g2 = -g0, -g1, -g2
+            r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = value, g0, g1, g2, TABLE, nf, ne, n_res, inside
+            break
+
+        if r_p == GROW:
+            return ip
+        out_gamma[ip] = min(max(1.0 - r_v, 0.0), 1.0)
+        if want_grad:
+            # grad gamma = -grad gamma', back to the world frame: R g
+            out_grad[ip, 0] = -(RR[0, 0] * r_g0 + RR[0, 1] * r_g1 + RR[0, 2] * r_g2)
+            out_grad[ip, 1] = -(RR[1, 0] * r_g0 + RR[1, 1] * r_g1 + RR[1, 2] * r_g2)
+            out_grad[ip, 2] = -(RR[2, 0] * r_g0 + RR[2, 1] * r_g1 + RR[2, 2] * r_g2)
+        if want_diag:
+            out_path[ip] = r_p
+            out_planes[ip] = r_nf
+            out_edges[ip] = r_ne
+            out_vertices[ip] = r_nv
+            out_inside[ip] = r_ins
+    return -1
+
+
+@numba.njit(cache=True, _nrt=False)
+def needed_triangles(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order,
+                     h, points, rotation, translation, ip, stack):
+    """How many triangle candidates particle ``ip`` has (to size the work arrays after a GROW)."""
+    y0 = points[ip, 0] - translation[0]
+    y1 = points[ip, 1] - translation[1]
+    y2 = points[ip, 2] - translation[2]
+    x0 = rotation[0, 0] * y0 + rotation[1, 0] * y1 + rotation[2, 0] * y2
+    x1 = rotation[0, 1] * y0 + rotation[1, 1] * y1 + rotation[2, 1] * y2
+    x2 = rotation[0, 2] * y0 + rotation[1, 2] * y1 + rotation[2, 2] * y2
+    return ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order,
+                      x0, x1, x2, h, stack[:0], stack)

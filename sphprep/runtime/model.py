@@ -1,0 +1,284 @@
+"""The runtime model: every array the compiled algorithm reads, built once from a scene and its tables.
+
+:class:`Model` is a NamedTuple of plain numpy arrays and scalars, so it pickles as arrays (a
+dask worker or an MPI rank gets exactly this), and numba passes it to jitted code as one
+argument. Its memory grows with the number of triangles, facets, edges and vertices and with the
+table sizes only: there is no grid, nothing depends on h or on the size of the fluid domain.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from ..errors import SphprepError
+from .table_blocks import NO_TABLE, OCTANT, SHAPE
+from .bvh import BVH, build_bvh, triangle_boxes
+
+#: kernel name -> the id the compiled exact path uses
+KERNEL_IDS = {"poly6": 0, "cubic": 1, "wendland": 2}
+
+#: facets whose vertices stray farther than this (units of h) from the facet plane take the exact
+#: path: an offset delta moves S1 by up to ~1.7 delta/h, so 1e-7 h keeps that below the tables' error
+PLANAR_TOL = 1e-7
+
+#: a vertex without a residual table sends particles within this radius (units of h, at least) to the
+#: exact path; sharper cones reach farther (see :func:`_reach_without_table`)
+REACH_MIN = 1.5
+
+#: |n_i . n_j| tolerance for calling a trihedral vertex orthogonal (generic octant table)
+ORTHOGONAL_TOL = 1e-6
+
+#: the exact path is taken when the table path's estimated cost exceeds this many units per triangle
+EXACT_COST = 6.0
+
+
+class Model(NamedTuple):
+    h: float
+    kernel_id: int
+    exact_cost: float
+    # triangles
+    vertices: np.ndarray
+    faces: np.ndarray
+    face_facet: np.ndarray
+    face_normal: np.ndarray
+    edge_pseudonormal: np.ndarray
+    vertex_pseudonormal: np.ndarray
+    tri_node_lo: np.ndarray
+    tri_node_hi: np.ndarray
+    tri_node_first: np.ndarray
+    tri_node_count: np.ndarray
+    tri_item_lo: np.ndarray
+    tri_item_hi: np.ndarray
+    tri_order: np.ndarray
+    # facets
+    facet_normal: np.ndarray
+    facet_offset: np.ndarray
+    facet_exact: np.ndarray
+    facet_edge_offsets: np.ndarray
+    facet_edges: np.ndarray
+    # shared edges
+    edge_facets: np.ndarray
+    edge_points: np.ndarray
+    edge_convex: np.ndarray
+    edge_beta: np.ndarray
+    edge_slice: np.ndarray
+    # shared vertices and their cones
+    vertex_position: np.ndarray
+    vertex_offsets: np.ndarray
+    vertex_facets: np.ndarray
+    vertex_edges: np.ndarray
+    vertex_rays: np.ndarray
+    vertex_sector_angle: np.ndarray
+    vertex_reach: np.ndarray
+    vertex_kind: np.ndarray
+    vertex_shape: np.ndarray
+    vertex_rotation: np.ndarray
+    vertex_octants: np.ndarray
+    vtx_node_lo: np.ndarray
+    vtx_node_hi: np.ndarray
+    vtx_node_first: np.ndarray
+    vtx_node_count: np.ndarray
+    vtx_item_lo: np.ndarray
+    vtx_item_hi: np.ndarray
+    vtx_order: np.ndarray
+    # tables (coefficients; unused ones are 1-node placeholders)
+    plane_values: np.ndarray
+    plane_slopes: np.ndarray
+    plane_lo: float
+    plane_step: float
+    edge_generic: np.ndarray
+    edge_generic_lo: np.ndarray
+    edge_generic_step: np.ndarray
+    edge_slices: np.ndarray
+    slice_lo: np.ndarray
+    slice_step: np.ndarray
+    octant: np.ndarray
+    octant_lo: np.ndarray
+    octant_step: np.ndarray
+    shapes: np.ndarray
+    shape_lo: np.ndarray
+    shape_step: np.ndarray
+    shape_radius: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(getattr(v, "nbytes", 8) for v in self))
+
+    @property
+    def max_valence(self) -> int:
+        val = np.diff(self.vertex_offsets)
+        return int(val.max()) if len(val) else 0
+
+
+def _f8(a, shape=None) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return a.reshape(shape) if shape is not None else a
+
+
+def _i8(a, shape=None) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.int64)
+    return a.reshape(shape) if shape is not None else a
+
+
+def _stack_entries(entries, ndim: int):
+    """Coefficients, lo, step of same-shaped table entries, stacked (placeholders when none)."""
+    if not entries:
+        return (np.zeros((1,) + (4,) * ndim), np.zeros((1, ndim)), np.ones((1, ndim)))
+    shapes = {e.values.shape for e in entries}
+    if len(shapes) != 1:
+        raise SphprepError(f"the tables' {ndim}D entries have different grid shapes {sorted(shapes)}; re-bake them")
+    return (_f8(np.stack([e.values for e in entries])), _f8(np.stack([e.grid_lo for e in entries])),
+            _f8(np.stack([e.grid_step for e in entries])))
+
+
+def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:
+    """Solid octants (8,) bool of an orthogonal trihedral vertex, indexed 4 (s_0<0) + 2 (s_1<0) + (s_2<0)
+    for the octant {sign(n_k . x) = s_k}, or None if the vertex is not one.
+
+    The quadrant of plane k bounding an octant either lies on facet k (then the octant is solid
+    exactly when it is behind n_k) or not (then it joins the octant across plane k)."""
+    if len(normals) != 3 or np.max(np.abs(normals @ normals.T - np.eye(3))) > tol:
+        return None
+    signs = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o in range(8)], dtype=np.float64)
+    parent = list(range(8))
+
+    def find(o):
+        while parent[o] != o:
+            o = parent[o]
+        return o
+
+    fixed = []
+    for o in range(8):
+        for k in range(3):
+            w = sum(signs[o, j] * normals[j] for j in range(3) if j != k)
+            r0, r1, n = rays[k], rays[(k + 1) % 3], normals[k]
+            span = np.arctan2(n @ np.cross(r0, r1), r0 @ r1) % (2 * np.pi) or 2 * np.pi
+            ang = np.arctan2(n @ np.cross(r0, w), r0 @ w) % (2 * np.pi)
+            if 0.0 < ang < span:
+                fixed.append((o, signs[o, k] < 0))
+            else:
+                parent[find(o)] = find(o ^ (1 << (2 - k)))
+    label: dict[int, bool] = {}
+    for o, solid in fixed:
+        if label.setdefault(find(o), solid) != solid:
+            return None
+    if any(find(o) not in label for o in range(8)):
+        return None
+    return np.array([label[find(o)] for o in range(8)], dtype=bool)
+
+
+def _reach_without_table(rays: np.ndarray, h: float) -> float:
+    """Radius around a vertex without a table within which its cone can matter.
+
+    The core sum is exact for a cone unless the ball meets two of its sectors away from their
+    common ray or three of them; for rays at angle alpha that can happen up to about
+    h / sin(alpha / 2) from the apex. Never less than REACH_MIN h."""
+    r = np.asarray(rays, dtype=np.float64)
+    if len(r) < 2:
+        return REACH_MIN * h
+    c = np.clip(r @ r.T, -1.0, 1.0)
+    np.fill_diagonal(c, -1.0)
+    alpha = math.acos(float(c.max()))
+    return max(REACH_MIN, 1.05 / max(math.sin(0.5 * alpha), 1e-3)) * h
+
+
+def build_model(scene: Any, tables: Any) -> Model:
+    """The runtime model of ``scene`` with ``tables`` (already checked to belong together)."""
+    h = float(tables.h)
+    kernel = str(tables.kernel)
+    if kernel not in KERNEL_IDS:
+        raise SphprepError(f"unknown kernel {kernel!r} in the tables; re-bake them with sphprep tables")
+    V = _f8(scene.vertices, (-1, 3))
+    F = _i8(scene.faces, (-1, 3))
+    face_facet = _i8(scene.face_facet)
+    fn = _f8(scene.facet_normal, (-1, 3))
+    foff = _f8(scene.facet_offset)
+    n_facets = len(fn)
+    face_normal = _f8(scene.face_normals, (-1, 3))
+
+    # facets planar only to a tolerance coarser than the tables take the exact path
+    dev = np.abs(np.einsum("fkj,fj->fk", V[F], fn[face_facet]) - foff[face_facet][:, None]).max(axis=1) \
+        if len(F) else np.zeros(0)
+    facet_dev = np.zeros(n_facets)
+    np.maximum.at(facet_dev, face_facet, dev)
+    facet_exact = facet_dev > PLANAR_TOL * h
+
+    ef = _i8(scene.edge_facets, (-1, 2))
+    n_edges = len(ef)
+    owner = np.concatenate([ef[:, 0], ef[:, 1]])
+    order = np.argsort(owner, kind="stable")
+    facet_edges = _i8(np.concatenate([np.arange(n_edges)] * 2)[order])
+    facet_edge_offsets = _i8(np.searchsorted(owner[order], np.arange(n_facets + 1)))
+
+    # tables
+    ent = tables.entries
+    plane = ent["plane"]
+    edge_generic, eg_lo, eg_step = _stack_entries([ent["edge"]] if "edge" in ent else [], 3)
+    slices = [ent[k] for k in sorted(k for k in ent if k.startswith("edges/"))]
+    edge_slices, slice_lo, slice_step = _stack_entries(slices, 2)
+    edge_slice = np.full(n_edges, -1, np.int64)
+    if tables.scope == "scene":
+        edge_slice = _i8(tables.scene_map["edge_slice"])
+        if np.any(edge_slice < 0) or np.any(edge_slice >= len(slices)):
+            raise SphprepError("an edge of the scene has no slice in these scene tables; re-bake them for this scene")
+    elif n_edges and "edge" not in ent:
+        raise SphprepError("these tables hold no edge table; bake tables with edges (sphprep tables)")
+    shape_entries = [ent[k] for k in sorted(k for k in ent if k.startswith("vertices/"))]
+    shapes, shape_lo, shape_step = _stack_entries(shape_entries, 3)
+    shape_radius = _f8([e.attrs["radius"] for e in shape_entries] or [0.0])
+    octant, oct_lo, oct_step = _stack_entries([ent["octant"]] if "octant" in ent else [], 3)
+
+    # shared vertices: which have a residual table, and how far each matters
+    vpos = _f8(scene.vertex_position, (-1, 3))
+    offs = _i8(scene.vertex_offsets)
+    vfac = _i8(scene.vertex_facets)
+    rays = _f8(scene.vertex_rays, (-1, 3))
+    n_vertices = len(vpos)
+    kind = np.full(n_vertices, NO_TABLE, np.int8)
+    shape = np.full(n_vertices, -1, np.int64)
+    rotation = np.tile(np.eye(3), (n_vertices, 1, 1))
+    octants = np.zeros((n_vertices, 8), np.bool_)
+    reach = np.zeros(n_vertices)
+    if tables.scope == "scene" and n_vertices:
+        smap = tables.scene_map
+        shape = _i8(smap["vertex_shape"])
+        support = _f8(smap["vertex_support"])
+        rotation = _f8(smap["vertex_rotation"], (-1, 3, 3))
+        has = (shape >= 0) & (support > 0)
+        kind[has] = SHAPE
+        reach[has] = support[has] * h
+    elif "octant" in ent and n_vertices:
+        attrs = ent["octant"].attrs
+        support = {1: attrs["support_corner"], 7: attrs["support_corner"],
+                   3: attrs["support_saddle"], 5: attrs["support_saddle"]}
+        for s in range(n_vertices):
+            sl = slice(offs[s], offs[s + 1])
+            solid = orthogonal_octants(rays[sl], fn[vfac[sl]])
+            if solid is None or int(solid.sum()) not in support:
+                continue
+            kind[s] = OCTANT
+            octants[s] = solid
+            rotation[s] = fn[vfac[sl]]
+            reach[s] = float(support[int(solid.sum())]) * h
+    for s in np.flatnonzero(kind == NO_TABLE):
+        reach[s] = _reach_without_table(rays[offs[s]:offs[s + 1]], h)
+
+    tri = build_bvh(*triangle_boxes(V, F)) if len(F) else BVH(*[np.zeros((0, 3))] * 2, *[np.zeros(0, np.int64)] * 2,
+                                                                 *[np.zeros((0, 3))] * 2, np.zeros(0, np.int64))
+    vtx = build_bvh(vpos - reach[:, None], vpos + reach[:, None]) if n_vertices else \
+        BVH(*[np.zeros((0, 3))] * 2, *[np.zeros(0, np.int64)] * 2, *[np.zeros((0, 3))] * 2, np.zeros(0, np.int64))
+    return Model(
+        h, KERNEL_IDS[kernel], EXACT_COST,
+        V, F, face_facet, face_normal, _f8(scene.edge_pseudonormal, (-1, 3, 3)), _f8(scene.vertex_pseudonormal, (-1, 3)),
+        *tri,
+        fn, foff, facet_exact, facet_edge_offsets, facet_edges,
+        ef, _f8(scene.edge_points, (-1, 2, 3)), np.ascontiguousarray(scene.edge_convex, dtype=np.bool_),
+        _f8(scene.edge_beta), edge_slice,
+        vpos, offs, vfac, _i8(scene.vertex_edges), rays, _f8(scene.vertex_sector_angle), reach, kind, shape,
+        _f8(rotation), octants, *vtx,
+        _f8(plane.values), _f8(plane.extra["slope"]), float(plane.grid_lo[0]), float(plane.grid_step[0]),
+        edge_generic[0], eg_lo[0], eg_step[0], edge_slices, slice_lo, slice_step,
+        octant[0], oct_lo[0], oct_step[0], shapes, shape_lo, shape_step, shape_radius,
+    )

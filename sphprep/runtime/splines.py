@@ -1,0 +1,114 @@
+"""Table interpolation, compiled: cubic Hermite for the plane table, tensor cubic B-splines for the rest.
+
+The tables file stores B-spline *coefficients* (docs/tables-format.md), so evaluation is a
+plain weighted sum of 4 coefficients per axis: no prefilter, no search, the same few lines in
+any language. Every function takes coordinates already in table units (distances over h) and
+returns the value and its partial derivatives with respect to those coordinates.
+"""
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, inline="always")
+def _weights(x, lo, step, n):
+    """Base index and the 4 cubic B-spline weights (and their x-derivatives) on a uniform axis."""
+    u = (x - lo) / step
+    i = int(np.floor(u))
+    if i < 1:
+        i = 1
+    elif i > n - 3:
+        i = n - 3
+    t = u - i
+    s = 1.0 - t
+    t2 = t * t
+    t3 = t2 * t
+    inv = 1.0 / step
+    w0 = s * s * s / 6.0
+    w1 = (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0
+    w2 = (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0
+    w3 = t3 / 6.0
+    g0 = -0.5 * s * s * inv
+    g1 = (1.5 * t2 - 2.0 * t) * inv
+    g2 = (-1.5 * t2 + t + 0.5) * inv
+    g3 = 0.5 * t2 * inv
+    return i - 1, w0, w1, w2, w3, g0, g1, g2, g3
+
+
+@numba.njit(cache=True)
+def hermite(values, slopes, lo, step, u):
+    """S1 at u = d/h from node values and slopes (cubic Hermite); clamped outside the grid (exact)."""
+    n = values.shape[0]
+    hi = lo + step * (n - 1)
+    if u <= lo:
+        return values[0], 0.0
+    if u >= hi:
+        return values[n - 1], 0.0
+    x = (u - lo) / step
+    i = int(np.floor(x))
+    if i > n - 2:
+        i = n - 2
+    t = x - i
+    f0 = values[i]
+    f1 = values[i + 1]
+    g0 = slopes[i] * step
+    g1 = slopes[i + 1] * step
+    t2 = t * t
+    t3 = t2 * t
+    v = (2 * t3 - 3 * t2 + 1) * f0 + (t3 - 2 * t2 + t) * g0 + (-2 * t3 + 3 * t2) * f1 + (t3 - t2) * g1
+    dv = ((6 * t2 - 6 * t) * (f0 - f1) + (3 * t2 - 4 * t + 1) * g0 + (3 * t2 - 2 * t) * g1) / step
+    return min(max(v, 0.0), 1.0), dv
+
+
+@numba.njit(cache=True)
+def bspline2(coef, lo0, step0, lo1, step1, x0, x1):
+    """Value and gradient of a 2D tensor cubic B-spline with coefficients ``coef`` (n0, n1)."""
+    i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo0, step0, coef.shape[0])
+    i1, b0, b1, b2, b3, db0, db1, db2, db3 = _weights(x1, lo1, step1, coef.shape[1])
+    wa = (a0, a1, a2, a3)
+    dwa = (da0, da1, da2, da3)
+    v = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    for p in range(4):
+        row = i0 + p
+        r = (coef[row, i1] * b0 + coef[row, i1 + 1] * b1 + coef[row, i1 + 2] * b2 + coef[row, i1 + 3] * b3)
+        dr = (coef[row, i1] * db0 + coef[row, i1 + 1] * db1 + coef[row, i1 + 2] * db2 + coef[row, i1 + 3] * db3)
+        v += wa[p] * r
+        g0 += dwa[p] * r
+        g1 += wa[p] * dr
+    return v, g0, g1
+
+
+@numba.njit(cache=True)
+def bspline3(coef, lo, step, x0, x1, x2):
+    """Value and gradient of a 3D tensor cubic B-spline; ``lo``, ``step`` of length 3."""
+    i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo[0], step[0], coef.shape[0])
+    i1, b0, b1, b2, b3, db0, db1, db2, db3 = _weights(x1, lo[1], step[1], coef.shape[1])
+    i2, c0, c1, c2, c3, dc0, dc1, dc2, dc3 = _weights(x2, lo[2], step[2], coef.shape[2])
+    wa = (a0, a1, a2, a3)
+    dwa = (da0, da1, da2, da3)
+    wb = (b0, b1, b2, b3)
+    dwb = (db0, db1, db2, db3)
+    v = 0.0
+    g0 = 0.0
+    g1 = 0.0
+    g2 = 0.0
+    for p in range(4):
+        sv = 0.0
+        sb = 0.0
+        sc = 0.0
+        for q in range(4):
+            j = i1 + q
+            c = coef[i0 + p, j]
+            r = c[i2] * c0 + c[i2 + 1] * c1 + c[i2 + 2] * c2 + c[i2 + 3] * c3
+            dr = c[i2] * dc0 + c[i2 + 1] * dc1 + c[i2 + 2] * dc2 + c[i2 + 3] * dc3
+            sv += wb[q] * r
+            sb += dwb[q] * r
+            sc += wb[q] * dr
+        v += wa[p] * sv
+        g0 += dwa[p] * sv
+        g1 += wa[p] * sb
+        g2 += wa[p] * sc
+    return v, g0, g1, g2

@@ -1,0 +1,128 @@
+"""The three table blocks of docs/method.md §3, compiled: S1 (plane), S2 (edge), |cone_v| (vertex).
+
+Each takes the arrays of the runtime model it reads (:class:`sphprep.runtime.model.Model` fields,
+by name) and world-unit inputs,
+and returns the value and its derivatives in world units. Coordinate changes (the edge's
+cross-section frame, the vertex's local frame) and the exact clamps live here, so the
+algorithm never sees table coordinates.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from .splines import bspline2, bspline3, hermite
+
+#: the octant {sign(p_k) = s_k} for o = 4 (s_0 < 0) + 2 (s_1 < 0) + (s_2 < 0)
+OCTANT_SIGNS = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o in range(8)], dtype=np.float64)
+
+#: vertex table kinds
+NO_TABLE, OCTANT, SHAPE = 0, 1, 2
+
+
+@numba.njit(cache=True, inline="always")
+def plane(plane_values, plane_slopes, plane_lo, plane_step, h, d):
+    """(S1, dS1/dd) at signed distance d."""
+    v, g = hermite(plane_values, plane_slopes, plane_lo, plane_step, d / h)
+    return v, g / h
+
+
+@numba.njit(cache=True, inline="always")
+def edge(edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, d1, d2):
+    """(S2, dS2/dd1, dS2/dd2) of scene edge e at plane distances d1, d2 (docs/tables-format.md)."""
+    u1 = d1 / h
+    u2 = d2 / h
+    if u1 >= 1.0 or u2 >= 1.0:
+        return 0.0, 0.0, 0.0
+    if u1 <= -1.0:  # plane 1 covers the ball: only plane 2 is left
+        v, g = plane(plane_values, plane_slopes, plane_lo, plane_step, h, d2)
+        return v, 0.0, g
+    if u2 <= -1.0:
+        v, g = plane(plane_values, plane_slopes, plane_lo, plane_step, h, d1)
+        return v, g, 0.0
+    beta = edge_beta[e]
+    half = 0.5 * beta
+    sa = max(math.sin(half), 1e-300)
+    cb = max(math.cos(half), 1e-300)
+    a = (u1 + u2) / (2.0 * sa)
+    b = (u1 - u2) / (2.0 * cb)
+    sign_b = -1.0 if b < 0.0 else 1.0
+    ac = min(max(a, -1.0), 1.0)
+    bc = min(abs(b), 1.0)
+    k = edge_slice[e]
+    if k < 0:  # generic (beta, a, b) table
+        v, _, ga, gb = bspline3(edge_generic, edge_generic_lo, edge_generic_step,
+                                min(max(beta, 0.0), math.pi), ac, bc)
+    else:
+        v, ga, gb = bspline2(edge_slices[k], slice_lo[k, 0], slice_step[k, 0],
+                             slice_lo[k, 1], slice_step[k, 1], ac, bc)
+    if ac != a:
+        ga = 0.0
+    gb = gb * sign_b if bc == abs(b) else 0.0
+    v = min(max(v, 0.0), 1.0)
+    g1 = (ga / (2.0 * sa) + gb / (2.0 * cb)) / h
+    g2 = (ga / (2.0 * sa) - gb / (2.0 * cb)) / h
+    return v, g1, g2
+
+
+@numba.njit(cache=True, inline="always")
+def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step, vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2):
+    """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
+    rot = vertex_rotation[s]
+    r0 = (x0 - vertex_position[s, 0]) / h
+    r1 = (x1 - vertex_position[s, 1]) / h
+    r2 = (x2 - vertex_position[s, 2]) / h
+    p0 = rot[0, 0] * r0 + rot[0, 1] * r1 + rot[0, 2] * r2
+    p1 = rot[1, 0] * r0 + rot[1, 1] * r1 + rot[1, 2] * r2
+    p2 = rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2
+    l0 = 0.0
+    l1 = 0.0
+    l2 = 0.0
+    if vertex_kind[s] == OCTANT:
+        solid = vertex_octants[s]
+        n_solid = 0
+        for o in range(8):
+            n_solid += solid[o]
+        use_fluid = n_solid > 4  # the 8 octants sum to 1: take the shorter sum
+        value = 1.0 if use_fluid else 0.0
+        sign = -1.0 if use_fluid else 1.0
+        for o in range(8):
+            if solid[o] == use_fluid:
+                continue
+            # the octant {sign(p_k) = s_k} is the reflection of {y < 0} by y -> -s y
+            m0 = -OCTANT_SIGNS[o, 0]
+            m1 = -OCTANT_SIGNS[o, 1]
+            m2 = -OCTANT_SIGNS[o, 2]
+            q0, q1, q2 = m0 * p0, m1 * p1, m2 * p2
+            c0 = min(max(q0, -1.0), 1.0)
+            c1 = min(max(q1, -1.0), 1.0)
+            c2 = min(max(q2, -1.0), 1.0)
+            v, ga, gb, gc = bspline3(octant, octant_lo, octant_step, c0, c1, c2)
+            value += sign * v
+            if c0 == q0:
+                l0 += sign * ga * m0
+            if c1 == q1:
+                l1 += sign * gb * m1
+            if c2 == q2:
+                l2 += sign * gc * m2
+    else:
+        k = vertex_shape[s]
+        rad = shape_radius[k]
+        c0 = min(max(p0, -rad), rad)
+        c1 = min(max(p1, -rad), rad)
+        c2 = min(max(p2, -rad), rad)
+        value, ga, gb, gc = bspline3(shapes[k], shape_lo[k], shape_step[k], c0, c1, c2)
+        if c0 == p0:
+            l0 = ga
+        if c1 == p1:
+            l1 = gb
+        if c2 == p2:
+            l2 = gc
+    value = min(max(value, 0.0), 1.0)
+    # local -> world: rot^T g, and 1/h for the units
+    w0 = (rot[0, 0] * l0 + rot[1, 0] * l1 + rot[2, 0] * l2) / h
+    w1 = (rot[0, 1] * l0 + rot[1, 1] * l1 + rot[2, 1] * l2) / h
+    w2 = (rot[0, 2] * l0 + rot[1, 2] * l1 + rot[2, 2] * l2) / h
+    return value, w0, w1, w2
