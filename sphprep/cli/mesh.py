@@ -27,7 +27,8 @@ from sphprep.prep.scene import prepare_mesh
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, as_json, force):
     """Weld, clean, validate and orient the mesh IN, find its facets, shared edges and shared vertices,
-    and write the scene (docs/scene-format.md).
+    and write the scene file (HDF5; `sphprep info FILE` lists what it holds, the format is
+    docs/scene-format.md in the sphprep source repository).
 
     Refuses (exit 2) empty meshes, NaN coordinates, non-manifold edges or vertices,
     non-orientable and open surfaces (unless --allow-open) and unreadable files.
