@@ -23,21 +23,25 @@ from sphprep.prep.scene import prepare_mesh
 @click.option("--h", "h", type=float, default=None, metavar="H",
               help="Support radius: warn about thin walls, close features and small facets at this h.")
 @click.option("--allow-open", is_flag=True, help="Keep going on an open mesh; boundary edges are recorded and warned about.")
+@click.option("--no-union", is_flag=True,
+              help="Refuse bodies that overlap or touch (naming them) instead of replacing them by their union.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout instead of the report.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
-def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, as_json, force):
+def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, no_union, as_json, force):
     """Weld, clean, validate and orient the mesh IN, find its facets, shared edges and shared vertices,
     and write the scene file (HDF5; `sphprep info FILE` lists what it holds, the format is
     docs/scene-format.md in the sphprep source repository).
 
+    Bodies that overlap or touch are replaced by their union (--no-union refuses them).
     Refuses (exit 2) empty meshes, NaN coordinates, non-manifold edges or vertices,
-    non-orientable and open surfaces (unless --allow-open) and unreadable files.
+    non-orientable and open surfaces (unless --allow-open), surfaces that fold back or
+    cross themselves, and unreadable files.
     """
     out = Path(output) if output else Path.cwd() / (Path(mesh_file).stem + ".scene.h5")
     if out.parent.exists():  # (a missing folder is created below, after the work succeeded)
         check_writable(out, force)  # refuse an existing file before doing any work
     scene = prepare_mesh(mesh_file, fluid=fluid, weld_tol=weld_tol, coplanar_tol_deg=coplanar_tol, h=h,
-                         allow_open=allow_open)
+                         allow_open=allow_open, union=not no_union)
     # the output's folder is created only once there is something to write into it
     out.parent.mkdir(parents=True, exist_ok=True)
     scene.save(out, force=force)

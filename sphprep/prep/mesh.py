@@ -16,6 +16,7 @@ tank containing an obstacle, or a hollow shell, is oriented correctly.
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,7 @@ from scipy.spatial import cKDTree
 from sphprep.errors import SphprepError
 from sphprep.geometry import winding_numbers
 from sphprep.h5io import sha256_file
+from sphprep.prep.intersect import contact_groups, face_contacts, merge_bodies
 from sphprep.scene_file import FLUID_SIDES
 
 #: Default weld tolerance as a fraction of the bounding-box diagonal.  The real
@@ -40,6 +42,9 @@ DEFAULT_WELD_TOL_REL = 1e-7
 #: most this fraction of the bounding-box diagonal: round-off, not a length scale,
 #: so genuine slivers (a 1e-9-high fan triangle) survive with usable normals.
 DEGENERATE_HEIGHT_REL = 1e-12
+#: Two faces sharing an edge fold back onto each other (the surface doubles back, a 0 or 360 degree
+#: edge) when their normals are within this many degrees of opposite.
+FOLD_TOL_DEG = 1e-2
 
 
 
@@ -107,15 +112,46 @@ def load_mesh(source) -> RawMesh:
     if not path.is_file():
         raise SphprepError(f"{path} is not a file")
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=False)
+        if path.suffix.lower() == ".obj":
+            loaded = _load_obj(path)
+        else:
+            loaded = trimesh.load(str(path), force="mesh", process=False)
+    except SphprepError:
+        raise
     except Exception as exc:  # trimesh raises many types for unreadable input
         reason = str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__
+        if isinstance(exc, ImportError):  # trimesh falls back to guessing a text encoding of bytes that parse as nothing
+            reason = f"not a valid {path.suffix.lstrip('.').upper() or 'mesh'} file: neither its binary nor its text form parses"
         raise SphprepError(f"cannot read {path} as a mesh ({reason}); give a valid OBJ, STL, PLY, OFF, GLB or other trimesh format") from None
     faces = getattr(loaded, "faces", None)
     if not isinstance(loaded, trimesh.Trimesh) or faces is None or len(faces) == 0:
         raise SphprepError(f"{path} holds no triangles (empty mesh or point cloud); give a mesh with closed surfaces")
     v, f = _as_arrays(loaded.vertices, loaded.faces)
     return RawMesh(v, f, path.name, sha256_file(path))
+
+
+def _load_obj(path: Path):
+    """An OBJ file through trimesh, after the checks trimesh does not make.
+
+    OBJ is text: a file that is not UTF-8 (a Latin-1 comment) is read as Latin-1, where every byte
+    is a character. Face indices are 1-based (negative ones count back from the end); a 0 is
+    invalid OBJ (0-based export) and would silently index another vertex, so it is refused.
+    """
+    data = path.read_bytes()
+    if b"\0" in data:
+        raise SphprepError(f"cannot read {path} as a mesh (it holds NUL bytes, so it is not an OBJ text file); "
+                           "give a valid OBJ, STL, PLY, OFF, GLB or other trimesh format")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        text = data.decode("latin-1")
+    for number, line in enumerate(text.splitlines(), start=1):
+        parts = line.split()
+        if parts and parts[0] in ("f", "l") and any(p.split("/")[0] == "0" for p in parts[1:]):
+            raise SphprepError(f"{path} line {number}: face index 0 (OBJ indices start at 1; this file looks "
+                               "0-based); export it with 1-based indices")
+    resolver = trimesh.resolvers.FilePathResolver(str(path.parent))
+    return trimesh.load(io.StringIO(text), file_type="obj", force="mesh", process=False, resolver=resolver)
 
 
 # --------------------------------------------------------------------------- topology
@@ -346,12 +382,14 @@ def _nesting_depth(vertices, faces, body, n_bodies, body_closed, double_area):
 
 
 def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = None,
-               allow_open: bool = False) -> CleanMesh:
+               allow_open: bool = False, union: bool = True) -> CleanMesh:
     """Weld, clean, validate and orient ``raw`` so that face normals point into the fluid.
 
     Raises SphprepError for anything that cannot be a closed boundary (see the
     module docstring); with ``allow_open`` an open mesh is kept and its
-    boundary edges are recorded and warned about.
+    boundary edges are recorded and warned about. Closed bodies that overlap or touch are
+    replaced by the boundary of their union (``union=True``, reported as ``merged_bodies``
+    in the stats) or refused (``union=False``).
     """
     if fluid not in FLUID_SIDES:
         raise SphprepError(f"fluid must be 'outside' (an obstacle) or 'inside' (a container), not {fluid!r}")
@@ -422,9 +460,50 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
             f"the surface is non-orientable (like a Moebius strip): {int(clash.sum())} edges cannot be wound "
             f"consistently, e.g. at {format_point(where)}; such a surface cannot separate fluid from solid")
 
+    _refuse_folds(v, f, topo)
+    contact_warning = None
+    between, within = face_contacts(v, f, body, touch_tol=max(tol, 1e-12 * diag))
+    if len(within):
+        fa, fb = within[0]
+        where = np.vstack([v[f[fa]], v[f[fb]]]).mean(axis=0)
+        raise SphprepError(
+            f"body {int(body[fa])} intersects itself: {len(within)} pairs of its faces cross, e.g. faces {int(fa)} and "
+            f"{int(fb)} near {format_point(where)}; repair the mesh so that its surface does not cross itself")
+    if len(between):
+        groups = contact_groups(between, body, n_bodies)
+        names = _name_groups(groups)
+        where = format_point(v[f[between[0]]].reshape(-1, 3).mean(axis=0))
+        open_groups = [g for g in groups if not all(_closed_body(topo, body, b) for b in g)]
+        if open_groups and allow_open:  # open sheets have no inside to unite: kept as they are, with a warning
+            contact_warning = (f"bodies {_name_groups(open_groups)} cross or touch and some are open, so they are kept "
+                               f"as they are (e.g. near {where}); gamma is not exact there")
+            groups = [g for g in groups if all(_closed_body(topo, body, b) for b in g)]
+            between = between[np.isin(body[between[:, 0]], np.concatenate(groups))] if groups else between[:0]
+            names = _name_groups(groups)
+    if len(between):
+        if not union:
+            raise SphprepError(
+                f"bodies {names} overlap or touch ({len(between)} pairs of faces meet, e.g. near {where}); the "
+                "solid must be bounded by one surface: drop --no-union (union=True) to replace them by their union, "
+                "or separate them")
+        bad = [int(b) for g in groups for b in g if not _closed_body(topo, body, b)]
+        if bad:
+            raise SphprepError(f"bodies {names} overlap or touch (e.g. near {where}) and body {bad[0]} is open, so "
+                               "their union is undefined; close it or separate the bodies")
+        mv, mf = merge_bodies(v, f, body, groups, fluid)
+        merged = clean_mesh(RawMesh(mv, mf, raw.source_name, raw.source_sha256), fluid=fluid,
+                            weld_tol=tol, allow_open=allow_open, union=False)
+        n_merged = int(sum(len(g) for g in groups))
+        merged.stats.update(input_vertices=int(n_in_vertices), input_faces=int(n_in_faces),
+                            merged_bodies=n_merged + int(merged.stats.get("merged_bodies", 0)))
+        merged.tolerances["weld_tol_rel_diagonal"] = tol_rel
+        merged.warnings.insert(0, f"{n_merged} bodies that overlap or touch ({names}) were replaced by their "
+                               f"union ({len(groups)} bod{'y' if len(groups) == 1 else 'ies'}; --no-union refuses instead)")
+        return merged
+
     open_ids = np.flatnonzero(topo.edge_faces == 1)
     open_edges = topo.edges[open_ids]
-    warnings: list[str] = []
+    warnings: list[str] = [contact_warning] if contact_warning else []
     if len(open_edges):
         n_holes, _, largest, centre = _holes(v, open_edges)
         where = f"{n_holes} holes, the largest ({largest} edges) around {format_point(centre)}"
@@ -466,6 +545,7 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
         "duplicate_faces": n_duplicate,
         "removed_faces": n_degenerate + n_duplicate,
         "bbox_diagonal": diag,
+        "merged_bodies": 0,
     }
     tolerances = {
         "weld_tol": tol,
@@ -473,6 +553,39 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
         "degenerate_height_tol": height_tol,
     }
     return CleanMesh(v, f, topo, body, n_bodies, body_closed, depth, open_edges, fluid, tolerances, stats, warnings)
+
+
+def _name_groups(groups: list[np.ndarray], most: int = 6) -> str:
+    """"0 and 1; 2, 3, 4" with at most ``most`` bodies named per group."""
+    def one(g):
+        ids = [str(int(b)) for b in g[:most]] + ([f"{len(g) - most} more"] if len(g) > most else [])
+        return " and ".join(ids) if len(ids) == 2 else ", ".join(ids)
+    return "; ".join(one(g) for g in groups)
+
+
+def _closed_body(topo: Topology, body: np.ndarray, b: int) -> bool:
+    """True when body ``b`` has no boundary (one-face) edge."""
+    h_open = np.flatnonzero(topo.edge_faces[topo.edge_of] == 1)
+    return not np.any(body[h_open // 3] == b)
+
+
+def _refuse_folds(vertices: np.ndarray, faces: np.ndarray, topo: Topology) -> None:
+    """Refuse two consistently wound faces sharing an edge whose normals are (almost) opposite:
+    the surface doubles back on itself there (a 0 or 360 degree edge), which bounds no volume."""
+    pairs = topo.interior
+    if not len(pairs):
+        return
+    _, cross, double_area = _face_geometry(vertices, faces)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = cross / double_area[:, None]
+    cos = np.einsum("ij,ij->i", n[pairs[:, 0] // 3], n[pairs[:, 1] // 3])
+    fold = np.flatnonzero(cos < -np.cos(np.radians(FOLD_TOL_DEG)))
+    if len(fold):
+        a, b = topo.edges[topo.edge_of[pairs[fold[0], 0]]]
+        raise SphprepError(
+            f"the surface folds back on itself at {len(fold)} edges (faces on both sides lie on top of each other, a "
+            f"0 or 360 degree edge), e.g. the edge from vertex {int(a)} {format_point(vertices[a])} to vertex {int(b)} "
+            f"{format_point(vertices[b])}; re-triangulate that part of the mesh")
 
 
 def _holes(vertices, open_edges):

@@ -59,6 +59,7 @@ class Scene(SceneData):
             "removed_faces": int(self.stats.get("removed_faces", 0)),
             "removed_degenerate_faces": int(self.stats.get("degenerate_faces", 0)),
             "removed_duplicate_faces": int(self.stats.get("duplicate_faces", 0)),
+            "merged_bodies": int(self.stats.get("merged_bodies", 0)),
             "shared_edges": {
                 "total": self.n_edges,
                 "concave": int(np.count_nonzero(~self.edge_convex)),
@@ -89,7 +90,9 @@ class Scene(SceneData):
             + (f" ({int(np.count_nonzero(self.body_depth))} nested)" if np.any(self.body_depth) else "")
             + f", {'closed' if s['watertight'] else str(s['open_edges']) + ' open edges'}",
             f"cleaning    welded {s['welded_vertices']} vertices, removed {s['removed_degenerate_faces']} degenerate "
-            f"and {s['removed_duplicate_faces']} duplicate faces",
+            f"and {s['removed_duplicate_faces']} duplicate faces"
+            + (f", merged {s['merged_bodies']} overlapping or touching bodies into their union"
+               if s["merged_bodies"] else ""),
             f"facets      {s['facets']}",
             f"edges       {s['shared_edges']['total']} shared ({s['shared_edges']['concave']} concave, "
             f"{s['shared_edges']['convex']} convex)",
@@ -128,7 +131,7 @@ def _histogram_lines(theta_deg: np.ndarray, max_rows: int = 12) -> list[str]:
 
 def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
                  coplanar_tol_deg: float | None = None, h: float | None = None,
-                 allow_open: bool = False, kernel: str | None = None) -> Scene:
+                 allow_open: bool = False, kernel: str | None = None, union: bool = True) -> Scene:
     """Turn a mesh into a boundary Scene (docs/method.md §2).
 
     ``source`` is a file path (any format trimesh reads), a ``trimesh.Trimesh`` or
@@ -138,7 +141,9 @@ def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
     angle between neighbouring faces of one facet (default 1e-2 degrees).  With
     ``h`` the scene also carries warnings about what the evaluator handles only
     approximately at that support radius; ``kernel`` (optional) is recorded as provenance and
-    checked against the tables a Boundary pairs with the scene.  Every refusal is a SphprepError.
+    checked against the tables a Boundary pairs with the scene.  Closed bodies that overlap or
+    touch each other are replaced by their union (``union=True``, counted in the summary's
+    ``merged_bodies``) or refused, naming the bodies (``union=False``). Every refusal is a SphprepError.
     """
     if fluid not in FLUID_SIDES:
         raise SphprepError(f"fluid must be 'outside' (an obstacle) or 'inside' (a container), not {fluid!r}")
@@ -152,7 +157,7 @@ def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
     if kernel is not None and kernel not in KERNEL_NAMES:
         raise SphprepError(f"unknown kernel {kernel!r}; valid kernels: {', '.join(KERNEL_NAMES)}")
     raw = load_mesh(source)
-    clean = clean_mesh(raw, fluid=fluid, weld_tol=weld_tol, allow_open=allow_open)
+    clean = clean_mesh(raw, fluid=fluid, weld_tol=weld_tol, allow_open=allow_open, union=union)
     feats = find_features(clean.vertices, clean.faces, clean.topology, coplanar_tol_deg,
                           length_tol=clean.tolerances["weld_tol"])
     warnings = list(clean.warnings) + list(feats.warnings)
