@@ -10,6 +10,8 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import os
+import signal
+import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -41,28 +43,87 @@ def check_writable(path: str | os.PathLike, force: bool) -> Path:
         raise SphprepError(f"{path} already exists; pass --force (force=True) to overwrite it")
     if not path.parent.exists():
         raise SphprepError(f"directory {path.parent} does not exist; create it first")
+    if not path.parent.is_dir():
+        raise SphprepError(f"{path.parent} is not a directory; choose an output path inside a directory")
+    if not os.access(path.parent, os.W_OK | os.X_OK):
+        raise SphprepError(f"directory {path.parent} is not writable; choose another output directory")
     return path
+
+
+def _temp_name(path: Path, pid: int) -> Path:
+    return path.with_name(f".{path.name}.{pid}.tmp")
+
+
+def remove_stale_temps(path: Path) -> list[Path]:
+    """Remove temporary files of earlier writes of ``path`` whose process no longer runs (killed)."""
+    removed = []
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        pid_text = tmp.name[len(path.name) + 2:-len(".tmp")]
+        if not pid_text.isdigit():
+            continue
+        pid = int(pid_text)
+        alive = pid == os.getpid()
+        if not alive:
+            try:
+                os.kill(pid, 0)
+                alive = True
+            except ProcessLookupError:
+                alive = False
+            except PermissionError:  # a process of another user holds that id
+                alive = True
+        if not alive:
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived during an atomic write (raised so that the temporary file is removed)."""
+
+
+@contextmanager
+def _terminate_cleanly() -> Iterator[None]:
+    """Turn SIGTERM into an exception while the block runs (main thread only), then exit 143."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    except Terminated:
+        signal.signal(signal.SIGTERM, previous)
+        raise SystemExit(128 + signal.SIGTERM) from None
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextmanager
 def atomic_h5(path: str | os.PathLike, kind: str, force: bool = False) -> Iterator[h5py.File]:
     """Open a temporary HDF5 file beside ``path``; rename it onto ``path`` only on success.
 
-    The provenance attributes are written first; the caller adds the rest.
+    The provenance attributes are written first; the caller adds the rest. SIGTERM during the
+    write removes the temporary file (then exits with status 143); temporary files that a killed
+    earlier write of the same target left behind (SIGKILL) are removed first.
     """
     path = check_writable(path, force)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["sphprep_kind"] = kind
-            f.attrs["schema_version"] = SCHEMA_VERSIONS[kind]
-            f.attrs["sphprep_version"] = __version__
-            f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-            yield f
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    remove_stale_temps(path)
+    tmp = _temp_name(path, os.getpid())
+    with _terminate_cleanly():
+        try:
+            with h5py.File(tmp, "w") as f:
+                f.attrs["sphprep_kind"] = kind
+                f.attrs["schema_version"] = SCHEMA_VERSIONS[kind]
+                f.attrs["sphprep_version"] = __version__
+                f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+                yield f
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
 
 def file_kind(path: str | os.PathLike) -> tuple[str, int]:

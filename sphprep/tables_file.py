@@ -226,7 +226,9 @@ def load_tables(path: str | os.PathLike) -> Tables:
                                "are missing; regenerate it with `sphprep tables`")
         kernel = attr_str(f.attrs["kernel"])
         if kernel not in KERNEL_NAMES:
-            raise SphprepError(f"{path} names an unknown kernel {kernel!r}; regenerate it with `sphprep tables`")
+            raise SphprepError(f"{path} names an unknown kernel {kernel!r}; regenerate it with "
+                               f"`sphprep tables --kernel {KERNEL_NAMES[0]} --h 1 -o {path} --force` "
+                               f"(kernels: {', '.join(KERNEL_NAMES)})")
         scope = attr_str(f.attrs["scope"])
         if scope not in REQUIRED:
             raise SphprepError(f"{path} has unknown table scope {scope!r}; regenerate it with `sphprep tables`")

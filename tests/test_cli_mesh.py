@@ -60,13 +60,12 @@ def test_report_and_default_output_name(tmp_path, monkeypatch):
     assert run(["mesh", EXAMPLE, "--fluid", "inside", "--force"]).exit_code == 0
 
 
-def test_output_folder_is_created_only_on_success(tmp_path):
-    out = tmp_path / "out" / "scene.h5"
-    r = run(["mesh", EXAMPLE, "--fluid", "inside", "-o", out])
-    assert r.exit_code == 0 and out.exists()
-    bad = write_obj(tmp_path / "open.obj", *open_box())
-    r = run(["mesh", bad, "-o", tmp_path / "nowhere" / "x.h5"])
-    assert r.exit_code == 2 and not (tmp_path / "nowhere").exists()
+def test_missing_output_folder_is_refused_before_the_work_like_tables_and_eval(tmp_path):
+    # mesh, tables and eval treat a missing folder the same way: a one-line refusal, nothing created
+    for args in (["mesh", EXAMPLE, "--fluid", "inside"], ["tables", "--h", "1"]):
+        r = run(args + ["-o", tmp_path / "out" / "x.h5"])
+        assert r.exit_code == 2 and "does not exist; create it first" in r.stderr
+        assert not (tmp_path / "out").exists()
 
 
 def open_box():

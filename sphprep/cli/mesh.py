@@ -38,12 +38,9 @@ def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, no_
     cross themselves, and unreadable files.
     """
     out = Path(output) if output else Path.cwd() / (Path(mesh_file).stem + ".scene.h5")
-    if out.parent.exists():  # (a missing folder is created below, after the work succeeded)
-        check_writable(out, force)  # refuse an existing file before doing any work
+    check_writable(out, force)  # refuse an existing file, a missing or read-only folder before any work
     scene = prepare_mesh(mesh_file, fluid=fluid, weld_tol=weld_tol, coplanar_tol_deg=coplanar_tol, h=h,
                          allow_open=allow_open, union=not no_union)
-    # the output's folder is created only once there is something to write into it
-    out.parent.mkdir(parents=True, exist_ok=True)
     scene.save(out, force=force)
     if as_json:
         click.echo(json.dumps(scene.summary()))

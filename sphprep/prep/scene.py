@@ -23,6 +23,11 @@ from sphprep.scene_file import (FLUID_SIDES, SCHEMA_VERSION, SceneData, read_sce
 from sphprep.tables_file import KERNEL_NAMES
 
 
+#: h must lie within these multiples of the mesh's bounding-box diagonal: beyond them the support
+#: warnings' sampling and spatial searches overflow or run out of memory, and no SPH resolution fits
+MIN_H_REL, MAX_H_REL = 1e-9, 1e6
+
+
 class Scene(SceneData):
     """A prepared boundary: every array of docs/scene-format.md plus provenance.
 
@@ -158,6 +163,10 @@ def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
         raise SphprepError(f"unknown kernel {kernel!r}; valid kernels: {', '.join(KERNEL_NAMES)}")
     raw = load_mesh(source)
     clean = clean_mesh(raw, fluid=fluid, weld_tol=weld_tol, allow_open=allow_open, union=union)
+    diag = float(clean.stats["bbox_diagonal"])
+    if h is not None and not (MIN_H_REL * diag <= h <= MAX_H_REL * diag):
+        raise SphprepError(f"support radius h = {h:g} does not fit this mesh (bounding-box diagonal {diag:g}): give h "
+                           f"between {MIN_H_REL:g} and {MAX_H_REL:g} times the diagonal, in the mesh's units")
     feats = find_features(clean.vertices, clean.faces, clean.topology, coplanar_tol_deg,
                           length_tol=clean.tolerances["weld_tol"])
     warnings = list(clean.warnings) + list(feats.warnings)
