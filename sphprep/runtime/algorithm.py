@@ -26,6 +26,7 @@ import numpy as np
 from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _inside9, ball_items, nearest_face
 from .distance import _ray2, closest_on_triangle9
+from .farfield import cell_state
 from .exact_path import solid_fraction9
 
 #: paths, as reported per particle in the diagnostics
@@ -62,7 +63,11 @@ class Work(NamedTuple):
     c_link: np.ndarray
     stack: np.ndarray      # BVH traversal stacks
     stack_d2: np.ndarray
-    x: np.ndarray          # the particle, for the exact path
+    x: np.ndarray          # the particle (spare)
+    fac_s1: np.ndarray     # the scene's S1 lookups per active facet, reused by the vertex cores
+    fac_ds1: np.ndarray
+    edg_s2: np.ndarray     # the scene's S2 lookups per active edge
+    edg_gv: np.ndarray     # and their gradient vectors dS2/dd1 n1 + dS2/dd2 n2
 
 
 @numba.njit(cache=True, inline="always")
@@ -74,17 +79,16 @@ def _root(label, i):
 
 
 @numba.njit(cache=True, inline="always")
-def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, angle):
-    """Squared distance to the infinite sector at apex a from ray r0 to r1 about nrm."""
+def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
+    """Squared distance to the infinite sector at apex a swept from ray r0 to r1 about nrm
+    (counter-clockwise; ``reflex``: the sweep exceeds pi). Sign tests, no atan2."""
     rx, ry, rz = x0 - a0, x1 - a1, x2 - a2
     d = rx * nrm[0] + ry * nrm[1] + rz * nrm[2]
-    ex = nrm[1] * r0[2] - nrm[2] * r0[1]
-    ey = nrm[2] * r0[0] - nrm[0] * r0[2]
-    ez = nrm[0] * r0[1] - nrm[1] * r0[0]
-    phi = math.atan2(rx * ex + ry * ey + rz * ez, rx * r0[0] + ry * r0[1] + rz * r0[2])
-    if phi < 0.0:
-        phi += 2.0 * math.pi
-    if phi <= angle:
+    # (r0 x p) . n >= 0: p is counter-clockwise of r0; (p x r1) . n >= 0: clockwise of r1
+    c0 = (r0[1] * rz - r0[2] * ry) * nrm[0] + (r0[2] * rx - r0[0] * rz) * nrm[1] + (r0[0] * ry - r0[1] * rx) * nrm[2]
+    c1 = (ry * r1[2] - rz * r1[1]) * nrm[0] + (rz * r1[0] - rx * r1[2]) * nrm[1] + (rx * r1[1] - ry * r1[0]) * nrm[2]
+    within = (c0 >= 0.0 or c1 >= 0.0) if reflex else (c0 >= 0.0 and c1 >= 0.0)
+    if within:
         return d * d
     d0 = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
     d1 = _ray2(x0, x1, x2, a0, a1, a2, r1[0], r1[1], r1[2])
@@ -92,12 +96,14 @@ def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, angle):
 
 
 @numba.njit(cache=True)
-def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_angle, vertex_edges, edge_convex, edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip,
-              c_d, c_sec, c_ray, c_w, c_lab, c_link):
+def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip,
+              c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv):
     """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``.
 
     Returns (side value, gradient, some sector active). Mirrors the scene-level sum exactly,
-    so that C_v = |cone_v| - core_v cancels the core's jumps (docs/method.md §5).
+    so that C_v = |cone_v| - core_v cancels the core's jumps (docs/method.md §5). A sector or
+    ray that is also an active facet or edge of the scene reuses the scene's table lookup
+    (``fac_s1``.., ``edg_s2``..): same value, half the lookups, and an exact cancellation.
     """
     h2 = h * h
     j0 = vertex_offsets[s]
@@ -112,7 +118,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
         c_d[k] = (x0 - a0) * nrm[0] + (x1 - a1) * nrm[1] + (x2 - a2) * nrm[2]
         r0 = vertex_rays[j]
         r1 = vertex_rays[j0 + (k + 1) % n]
-        c_sec[k] = _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, vertex_sector_angle[j])
+        c_sec[k] = _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, vertex_sector_reflex[j])
         c_ray[k] = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
         c_w[k] = 1.0
         c_lab[k] = k
@@ -135,14 +141,28 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
         e = vertex_edges[j0 + k]
         convex = edge_convex[e] != flip
         sign = 1.0 if convex else -1.0
-        s2, d1, d2 = edge(edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * c_d[kp], sf * c_d[k])
-        na = facet_normal[vertex_facets[j0 + kp]]
-        nb = facet_normal[vertex_facets[j0 + k]]
+        cached = -1
+        for q in range(ne):
+            if edg[q] == e:
+                cached = q
+                break
+        if cached >= 0:
+            s2 = edg_s2[cached]
+            v0, v1, v2 = edg_gv[cached, 0], edg_gv[cached, 1], edg_gv[cached, 2]
+        else:
+            s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices,
+                              slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e,
+                              sf * c_d[kp], sf * c_d[k])
+            na = facet_normal[vertex_facets[j0 + kp]]
+            nb = facet_normal[vertex_facets[j0 + k]]
+            v0 = d1 * na[0] + d2 * nb[0]
+            v1 = d1 * na[1] + d2 * nb[1]
+            v2 = d1 * na[2] + d2 * nb[2]
         value += sign * s2
         c = sign * sf
-        g0 += c * (d1 * na[0] + d2 * nb[0])
-        g1 += c * (d1 * na[1] + d2 * nb[1])
-        g2 += c * (d1 * na[2] + d2 * nb[2])
+        g0 += c * v0
+        g1 += c * v1
+        g2 += c * v2
         if convex:
             c_w[k] -= 1.0
             c_w[kp] -= 1.0
@@ -153,8 +173,17 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
     for k in range(n):
         if c_sec[k] >= h2:
             continue
-        s1, ds1 = plane(plane_values, plane_slopes, plane_lo, plane_step, h, sf * c_d[k])
-        nrm = facet_normal[vertex_facets[j0 + k]]
+        f = vertex_facets[j0 + k]
+        cached = -1
+        for q in range(nf):
+            if fac[q] == f:
+                cached = q
+                break
+        if cached >= 0:
+            s1, ds1 = fac_s1[cached], fac_ds1[cached]
+        else:
+            s1, ds1 = plane(plane_values, plane_slopes, plane_lo, plane_step, h, sf * c_d[k])
+        nrm = facet_normal[f]
         value += c_w[k] * s1
         c = c_w[k] * ds1 * sf
         g0 += c * nrm[0]
@@ -206,8 +235,9 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
 
 
 @numba.njit(cache=True, _nrt=False)
-def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal, vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets, facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position, vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach, vertex_kind, vertex_shape, vertex_rotation, vertex_octants, vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo, vtx_item_hi, vtx_order, plane_values, plane_slopes, plane_lo, plane_step, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, octant, octant_lo, octant_step, shapes, shape_lo, shape_step, shape_radius,
-                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, verts, vsel, c_d, c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, x,
+def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal, vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets, facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position, vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach, vertex_kind, vertex_shape, vertex_rotation, vertex_octants, vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo, vtx_item_hi, vtx_order, plane_values, plane_slopes, plane_lo, plane_step, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, octant, octant_lo, octant_step, shapes, shape_lo, shape_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
+                   edge_sin_half, edge_cos_half, vertex_sector_reflex,
+                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, verts, vsel, c_d, c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, x, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
                    out_edges, out_vertices, out_inside):
     """Particles start..stop-1 of ``points`` (world frame; world = rotation @ body + translation):
@@ -232,6 +262,10 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
         x1 = RR[0, 1] * y0 + RR[1, 1] * y1 + RR[2, 1] * y2
         x2 = RR[0, 2] * y0 + RR[1, 2] * y1 + RR[2, 2] * y2
         while True:  # one pass; each outcome sets the r_* results and breaks
+            st = cell_state(grid_lo, grid_cell, grid_shape, grid_state, outside, x0, x1, x2)
+            if st >= 0:  # a far cell: no surface within h of any of its points
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = float(st), 0.0, 0.0, 0.0, FAR, 0, 0, 0, st == 1
+                break
 
             h2 = h * h
             n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
@@ -257,9 +291,18 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                         best = d2
                         bf, br, bk, bqx, bqy, bqz = t, region, k, qx, qy, qz
             if n_kept == 0:
+                # no surface within h: the side of the nearest triangle. The cell is a near cell of the
+                # far-field grid, so a triangle lies within h + a cell diagonal: search that ball first
+                bound = h + 1.75 * grid_cell
                 bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
                                                                tri_node_count, tri_item_lo, tri_item_hi, tri_order,
-                                                               V, faces, x0, x1, x2, np.inf, stack, stack_d2)
+                                                               vertices, faces, x0, x1, x2, bound * bound, stack,
+                                                               stack_d2)
+                if bf < 0:
+                    bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
+                                                                   tri_node_count, tri_item_lo, tri_item_hi,
+                                                                   tri_order, vertices, faces, x0, x1, x2, np.inf,
+                                                                   stack, stack_d2)
                 inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
                                   vertex_pseudonormal, faces)
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
@@ -339,12 +382,31 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 for a in range(nf):
                     if _root(label, a) == a:
                         roots += 1
+                sf0 = -1.0 if inside else 1.0
                 if roots > 1:
                     # several sheets within h: exact on the tables only while x sees none of them from
                     # behind (then their back half-spaces are disjoint in the ball); thin walls, plate
                     # rims and gaps seen from behind take the exact path
                     for a in range(nf):
-                        if fac_d[a] < 0.0:
+                        if sf0 * fac_d[a] < 0.0:
+                            exact = True
+                            break
+                else:
+                    # one sheet that folds back within h (a plate corner): a facet seen from behind that
+                    # is not joined to the nearest facet by an active edge
+                    a_near = 0
+                    for a in range(1, nf):
+                        if fac_dist[a] < fac_dist[a_near]:
+                            a_near = a
+                    for a in range(nf):
+                        if a == a_near or sf0 * fac_d[a] >= 0.0:
+                            continue
+                        joined = False
+                        for j in range(ne):
+                            if (edg_a[j] == a and edg_b[j] == a_near) or (edg_b[j] == a and edg_a[j] == a_near):
+                                joined = True
+                                break
+                        if not joined:
                             exact = True
                             break
 
@@ -369,11 +431,13 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                         vsel[nv] = s
                         nv += 1
             if not exact and exact_cost > 0.0:
-                # per-triangle integration beats many vertex terms (curved meshes with scene tables)
-                cost = nf + 2.0 * ne
+                # per-triangle integration beats many vertex terms (curved meshes with scene tables);
+                # costs in units of ~10 ns, measured: a plane lookup 2, an edge 4, a vertex term
+                # 10 + 8 per sector, a triangle of the exact path exact_cost (~30)
+                cost = 2.0 * nf + 4.0 * ne
                 for i in range(nv):
                     s = vsel[i]
-                    cost += 8.0 + 4.0 * (vertex_offsets[s + 1] - vertex_offsets[s])
+                    cost += 10.0 + 8.0 * (vertex_offsets[s + 1] - vertex_offsets[s])
                 exact = cost > exact_cost * n_kept
 
             if exact:
@@ -394,19 +458,25 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 b = edg_b[j]
                 convex = edge_convex[e] != flip
                 sign = 1.0 if convex else -1.0
-                s2, d1, d2 = edge(edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * fac_d[a], sf * fac_d[b])
+                s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * fac_d[a], sf * fac_d[b])
                 na = facet_normal[fac[a]]
                 nb = facet_normal[fac[b]]
+                edg_s2[j] = s2
+                edg_gv[j, 0] = d1 * na[0] + d2 * nb[0]
+                edg_gv[j, 1] = d1 * na[1] + d2 * nb[1]
+                edg_gv[j, 2] = d1 * na[2] + d2 * nb[2]
                 value += sign * s2
                 c = sign * sf
-                g0 += c * (d1 * na[0] + d2 * nb[0])
-                g1 += c * (d1 * na[1] + d2 * nb[1])
-                g2 += c * (d1 * na[2] + d2 * nb[2])
+                g0 += c * edg_gv[j, 0]
+                g1 += c * edg_gv[j, 1]
+                g2 += c * edg_gv[j, 2]
                 if convex:
                     weight[a] -= 1.0
                     weight[b] -= 1.0
             for a in range(nf):
                 s1, ds1 = plane(plane_values, plane_slopes, plane_lo, plane_step, h, sf * fac_d[a])
+                fac_s1[a] = s1
+                fac_ds1[a] = ds1
                 nrm = facet_normal[fac[a]]
                 value += weight[a] * s1
                 c = weight[a] * ds1 * sf
@@ -416,7 +486,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             n_res = 0
             for i in range(nv):
                 s = vsel[i]
-                core, c0, c1, c2, active = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_angle, vertex_edges, edge_convex, edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip, c_d, c_sec, c_ray, c_w, c_lab, c_link)
+                core, c0, c1, c2, active = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip, c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv)
                 if not active:
                     continue
                 cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step, vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2)

@@ -33,7 +33,7 @@ def new_work(max_valence, n_tri=256):
                 np.empty(4 * CAP, np.int64), np.empty(4 * CAP, np.int64), np.empty(CAP, np.int64),
                 np.empty(CAP, np.int64), np.empty(v), np.empty(v), np.empty(v), np.empty(v),
                 np.empty(v, np.int64), np.empty(v, np.bool_), np.empty(STACK, np.int64), np.empty(STACK),
-                np.empty(3))
+                np.empty(3), np.empty(CAP), np.empty(CAP), np.empty(4 * CAP), np.empty((4 * CAP, 3)))
 
 
 @numba.njit(cache=True)

@@ -722,7 +722,9 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
                 else:
                     kind, which = 1, c
         dn = -(ux[0] * nx + uy[0] * ny + uz[0] * nz)
-        if inside:
+        # the face interior only where it is strictly nearer than the boundary: a point on an edge
+        # or a corner passes the (non-strict) inside test too, and must keep the edge/corner weight
+        if inside and dn * dn < best:
             best = dn * dn
             kind = 0
         if best >= tau2:

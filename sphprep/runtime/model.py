@@ -15,6 +15,7 @@ import numpy as np
 from ..errors import SphprepError
 from .table_blocks import NO_TABLE, OCTANT, SHAPE
 from .bvh import BVH, build_bvh, triangle_boxes
+from .farfield import FAR_FLUID, FAR_SOLID, far_field
 
 #: kernel name -> the id the compiled exact path uses
 KERNEL_IDS = {"poly6": 0, "cubic": 1, "wendland": 2}
@@ -30,8 +31,9 @@ REACH_MIN = 1.5
 #: |n_i . n_j| tolerance for calling a trihedral vertex orthogonal (generic octant table)
 ORTHOGONAL_TOL = 1e-6
 
-#: the exact path is taken when the table path's estimated cost exceeds this many units per triangle
-EXACT_COST = 6.0
+#: the exact path is taken when the table path's estimated cost exceeds this many units (~10 ns) per
+#: triangle within h (algorithm.evaluate_block); 0 disables the choice by cost
+EXACT_COST = 30.0
 
 
 class Model(NamedTuple):
@@ -101,6 +103,17 @@ class Model(NamedTuple):
     shape_lo: np.ndarray
     shape_step: np.ndarray
     shape_radius: np.ndarray
+    # far field (farfield.py)
+    grid_lo: np.ndarray
+    grid_cell: float
+    grid_shape: np.ndarray
+    grid_state: np.ndarray
+    outside: int
+    # per shared edge: sin and cos of beta / 2 (the cross-section frame of the edge table)
+    edge_sin_half: np.ndarray
+    edge_cos_half: np.ndarray
+    # per vertex-cone entry: the sector's angle exceeds pi
+    vertex_sector_reflex: np.ndarray
 
     @property
     def nbytes(self) -> int:
@@ -269,9 +282,13 @@ def build_model(scene: Any, tables: Any) -> Model:
                                                                  *[np.zeros((0, 3))] * 2, np.zeros(0, np.int64))
     vtx = build_bvh(vpos - reach[:, None], vpos + reach[:, None]) if n_vertices else \
         BVH(*[np.zeros((0, 3))] * 2, *[np.zeros(0, np.int64)] * 2, *[np.zeros((0, 3))] * 2, np.zeros(0, np.int64))
+    edge_pn = _f8(scene.edge_pseudonormal, (-1, 3, 3))
+    vertex_pn = _f8(scene.vertex_pseudonormal, (-1, 3))
+    grid = far_field(tri, V, F, face_normal, edge_pn, vertex_pn, h)
+    outside = FAR_SOLID if float(scene.signed_volume) < 0.0 else FAR_FLUID  # a container's solid is unbounded
     return Model(
         h, KERNEL_IDS[kernel], EXACT_COST,
-        V, F, face_facet, face_normal, _f8(scene.edge_pseudonormal, (-1, 3, 3)), _f8(scene.vertex_pseudonormal, (-1, 3)),
+        V, F, face_facet, face_normal, edge_pn, vertex_pn,
         *tri,
         fn, foff, facet_exact, facet_edge_offsets, facet_edges,
         ef, _f8(scene.edge_points, (-1, 2, 3)), np.ascontiguousarray(scene.edge_convex, dtype=np.bool_),
@@ -281,4 +298,7 @@ def build_model(scene: Any, tables: Any) -> Model:
         _f8(plane.values), _f8(plane.extra["slope"]), float(plane.grid_lo[0]), float(plane.grid_step[0]),
         edge_generic[0], eg_lo[0], eg_step[0], edge_slices, slice_lo, slice_step,
         octant[0], oct_lo[0], oct_step[0], shapes, shape_lo, shape_step, shape_radius,
+        *grid, outside,
+        np.sin(0.5 * _f8(scene.edge_beta)), np.cos(0.5 * _f8(scene.edge_beta)),
+        _f8(scene.vertex_sector_angle) > math.pi,
     )

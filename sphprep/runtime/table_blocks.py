@@ -30,7 +30,7 @@ def plane(plane_values, plane_slopes, plane_lo, plane_step, h, d):
 
 
 @numba.njit(cache=True, inline="always")
-def edge(edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, d1, d2):
+def edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, d1, d2):
     """(S2, dS2/dd1, dS2/dd2) of scene edge e at plane distances d1, d2 (docs/tables-format.md)."""
     u1 = d1 / h
     u2 = d2 / h
@@ -43,9 +43,8 @@ def edge(edge_beta, edge_slice, edge_generic, edge_generic_lo, edge_generic_step
         v, g = plane(plane_values, plane_slopes, plane_lo, plane_step, h, d1)
         return v, g, 0.0
     beta = edge_beta[e]
-    half = 0.5 * beta
-    sa = max(math.sin(half), 1e-300)
-    cb = max(math.cos(half), 1e-300)
+    sa = max(edge_sin_half[e], 1e-300)
+    cb = max(edge_cos_half[e], 1e-300)
     a = (u1 + u2) / (2.0 * sa)
     b = (u1 - u2) / (2.0 * cb)
     sign_b = -1.0 if b < 0.0 else 1.0

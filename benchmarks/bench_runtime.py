@@ -1,0 +1,235 @@
+"""The runtime's targets (issue 11), each as a ratio against the exact reference measured in the same run.
+
+    python benchmarks/bench_runtime.py [--quick] [--threads 2] [--out DIR] [--only NAME ...]
+
+Sections (``--only`` picks some): ``box`` (box container, h = 0.05, scene tables: particles within h
+of one wall, of an edge, of a corner, and a uniform 10^6 tank), ``real`` (bunny and spot at h = 1
+and 4 mean edges, generic tables: error and time per band particle), ``exact`` (fandisk and plates
+of thickness h/3 and h/6, corners included: max error), ``memory`` (10^7 particles: peak memory
+above the input and output arrays), ``compile`` (first call in a fresh numba cache and with the
+cache), ``tank`` (a 10 m x 5 m x 3 m tank at h = 5 mm: prepare, build, evaluate). Results go to
+stdout as Markdown and to DIR/bench_runtime.json. The machine is shared: compare ratios, not
+absolute figures, across runs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import sphprep
+from sphprep.exact.reference import Reference
+from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.boundary import Boundary, path_shares
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
+rows: list[dict] = []
+
+
+def best_time(fn, repeat=3):
+    fn()
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def report(section, name, **values):
+    rows.append({"section": section, "case": name, **values})
+    text = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in values.items())
+    print(f"| {section} | {name} | {text} |", flush=True)
+
+
+def box_section(quick, threads):
+    h = 0.05
+    sc = prepare_mesh(trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]]), fluid="inside", h=h)
+    tabs = sphprep.bake_tables(h, "poly6", scene=sc)
+    b = Boundary(sc, tabs, threads=threads)
+    ref = Reference(sc.vertices, sc.faces, h)
+    rng = np.random.default_rng(0)
+    n = 50_000 if quick else 400_000
+    bands = {
+        "within h of one wall": lambda: np.c_[rng.uniform(2 * h, 1 - 2 * h, (n, 2)), rng.uniform(0, h, n)],
+        "within h of an edge": lambda: np.c_[rng.uniform(2 * h, 1 - 2 * h, n), rng.uniform(0, h, (n, 2))],
+        "within h of a corner": lambda: rng.uniform(0, h, (n, 3)),
+        "uniform tank (10^6)": lambda: rng.uniform(0, 1, (10**5 if quick else 10**6, 3)),
+    }
+    for name, make in bands.items():
+        p = make()
+        t = best_time(lambda: b.gamma(p))
+        sub = p[: 2000 if quick else 5000]
+        tr = best_time(lambda: ref.gamma(sub), repeat=1) / len(sub)
+        err = float(np.abs(b.gamma(sub) - ref.gamma(sub)).max())
+        shares = path_shares(b.diagnostics(p)["path"])
+        ns = t / len(p) * 1e9
+        report("box", name, sphprep_ns=ns, Mparticles_per_s=len(p) / t / 1e6, reference_ns=tr * 1e9,
+               ratio=tr * 1e9 / ns, max_error=err, table_share=shares["table"], exact_share=shares["exact"])
+
+
+def band_points(mesh, h, n, seed=0):
+    pts, fid = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    rng = np.random.default_rng(seed)
+    return np.ascontiguousarray(pts + mesh.face_normals[fid] * rng.uniform(-h, h, n)[:, None])
+
+
+def real_section(quick, threads):
+    for name in ("bunny.off", "spot.ply"):
+        path = SHARED / name
+        if not path.exists():
+            report("real", name, skipped="not in ../shared/meshes")
+            continue
+        mesh = trimesh.load(path, force="mesh")
+        edge = float(mesh.edges_unique_length.mean())
+        for mult in (1.0, 4.0):
+            h = mult * edge
+            sc = prepare_mesh(path, h=h)
+            b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=threads)
+            ref = Reference(sc.vertices, sc.faces, h)
+            p = band_points(trimesh.Trimesh(sc.vertices, sc.faces, process=False), h, 2000 if quick else 20000)
+            t = best_time(lambda: b.evaluate(p))
+            sub = p[:1000 if quick else 3000]
+            tr = best_time(lambda: ref.evaluate(sub), repeat=1) / len(sub)
+            g = b.evaluate(sub)
+            want, wgrad = ref.evaluate(sub)
+            us = t / len(p) * 1e6
+            report("real", f"{name} h = {mult:g} edges", us_per_band_particle=us, reference_us=tr * 1e6,
+                   ratio=tr * 1e6 / us, max_error=float(np.abs(g.gamma - want).max()),
+                   max_grad_error_h=float(np.abs(g.gradient - wgrad).max() * h),
+                   exact_share=path_shares(b.diagnostics(p)["path"])["exact"])
+
+
+def exact_section(quick, threads):
+    cases = []
+    fandisk = SHARED / "fandisk.obj"
+    if fandisk.exists():
+        mesh = trimesh.load(fandisk, force="mesh")
+        cases.append(("fandisk h = 2 edges", mesh, 2.0 * float(mesh.edges_unique_length.mean())))
+    for frac in (3, 6):
+        h = 0.3
+        cases.append((f"plate h/{frac} (corners incl.)", trimesh.creation.box(bounds=[[0, 0, 0], [3, 3, h / frac]]), h))
+    for name, mesh, h in cases:
+        sc = prepare_mesh(mesh, h=h)
+        b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=threads)
+        ref = Reference(sc.vertices, sc.faces, h)
+        p = band_points(trimesh.Trimesh(sc.vertices, sc.faces, process=False), h, 1500 if quick else 6000)
+        p = np.vstack([p, sc.vertex_position + np.random.default_rng(1).normal(0, 0.3 * h, sc.vertex_position.shape)])
+        r = b.evaluate(p)
+        want, wgrad = ref.evaluate(p)
+        report("exact", name, max_error=float(np.abs(r.gamma - want).max()),
+               max_grad_error_h=float(np.abs(r.gradient - wgrad).max() * h),
+               exact_share=path_shares(b.diagnostics(p)["path"])["exact"])
+
+
+def _rss_peak_mb():
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def memory_section(quick, threads):
+    code = f"""
+import numpy as np, time, sys, trimesh
+import sphprep
+from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.boundary import Boundary
+h = 0.05
+sc = prepare_mesh(trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]]), fluid="inside", h=h)
+b = Boundary(sc, sphprep.bake_tables(h, "poly6", scene=sc), threads={threads})
+b.gamma(np.random.default_rng(0).uniform(0, 1, (1000, 3)))
+n = {10**6 if quick else 10**7}
+p = np.random.default_rng(1).uniform(0, 1, (n, 3))
+def status(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key):
+            return int(line.split()[1]) / 1024
+base = status("VmRSS")
+import resource
+seen = []
+t = time.perf_counter()
+r = b.evaluate(p, gradient=True, progress=lambda done, total: seen.append(status("VmRSS")))
+dt = time.perf_counter() - t
+io = (r.gamma.nbytes + r.gradient.nbytes) / 2**20
+print(max(seen) - base - io, len(seen), dt)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    report("memory", f"{'10^6' if quick else '10^7'} particles, gamma + gradient",
+           MB_above_inputs_and_outputs=float(out[0]), progress_reports=int(out[1]), seconds=float(out[2]))
+
+
+def compile_section(quick, threads):
+    code = """
+import time, numpy as np, trimesh
+t0 = time.perf_counter()
+import sphprep
+from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.boundary import Boundary
+sc = prepare_mesh(trimesh.creation.box(), fluid="inside", h=0.2)
+b = Boundary(sc, sphprep.default_tables("poly6", h=0.2))
+t1 = time.perf_counter()
+b.evaluate(np.random.default_rng(0).uniform(-0.5, 0.5, (100, 3)), diagnostics=True)
+print(time.perf_counter() - t1)
+"""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        first = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                     check=True).stdout.split()[-1])
+        second = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      check=True).stdout.split()[-1])
+    report("compile", "first evaluate() call", fresh_cache_s=first, cached_s=second)
+
+
+def tank_section(quick, threads):
+    h = 0.005
+    t = time.perf_counter()
+    sc = prepare_mesh(trimesh.creation.box(bounds=[[0, 0, 0], [10, 5, 3]]), fluid="inside", h=h)
+    t_prep = time.perf_counter() - t
+    tabs = sphprep.default_tables("poly6", h=h)
+    t = time.perf_counter()
+    b = Boundary(sc, tabs, threads=threads)
+    t_build = time.perf_counter() - t
+    rng = np.random.default_rng(0)
+    n = 10**5 if quick else 10**6
+    p = rng.uniform([0, 0, 0], [10, 5, 3], (n, 3))
+    wall = np.c_[rng.uniform(0, 10, n), rng.uniform(0, 5, n), rng.uniform(0, h, n)]
+    t_eval = best_time(lambda: b.gamma(p))
+    t_wall = best_time(lambda: b.gamma(wall))
+    ref = Reference(sc.vertices, sc.faces, h)
+    err = float(np.abs(b.gamma(wall[:2000]) - ref.gamma(wall[:2000])).max())
+    report("tank", "10 m x 5 m x 3 m, h = 5 mm (2000 h)", prepare_s=t_prep, build_s=t_build,
+           model_MB=b.nbytes / 2**20, uniform_Mparticles_per_s=n / t_eval / 1e6,
+           floor_band_Mparticles_per_s=n / t_wall / 1e6, floor_max_error=err)
+
+
+SECTIONS = {"box": box_section, "real": real_section, "exact": exact_section, "memory": memory_section,
+            "compile": compile_section, "tank": tank_section}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer particles (a smoke run)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--out", default="out/bench-runtime")
+    ap.add_argument("--only", nargs="*", choices=sorted(SECTIONS))
+    args = ap.parse_args(argv)
+    print("| section | case | figures |\n| --- | --- | --- |")
+    for name in args.only or SECTIONS:
+        SECTIONS[name](args.quick, args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench_runtime.json").write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()

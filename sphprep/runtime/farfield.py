@@ -1,0 +1,144 @@
+"""The far field: a coarse grid of cells that no particle in them can see the surface from.
+
+Most particles of a tank touch no wall. For them gamma' is the solid indicator, which the
+nearest-triangle search gives at ~0.3-150 us a particle depending on the mesh. This module
+labels, once, the cells of a coarse grid over the scene whose every point is farther than h from
+every triangle (one BVH ball query per cell), and gives each connected group of such cells its
+indicator (one nearest-triangle search per group: a surface-free connected region has one side).
+A particle in a far cell is then answered by one lookup.
+
+The grid is a cache, bounded whatever h and the domain: at most MAX_CELLS cells (one byte each),
+with cells no smaller than h/2. Points outside it are beyond h of the whole mesh (the grid
+covers the bounding box grown by h): their indicator is the value at infinity.
+"""
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba import prange
+
+from .bvh import STACK, _inside9, ball_items, nearest_face
+
+#: upper bound on the number of grid cells (bytes of memory)
+MAX_CELLS = 1 << 21
+
+#: cell states
+NEAR, FAR_FLUID, FAR_SOLID = -1, 0, 1
+
+
+def grid_for(lo: np.ndarray, hi: np.ndarray, h: float) -> tuple[np.ndarray, float, np.ndarray]:
+    """(origin, cell size, shape) of the far-field grid over the box [lo - h, hi + h]."""
+    lo = np.asarray(lo, dtype=np.float64) - h
+    hi = np.asarray(hi, dtype=np.float64) + h
+    ext = np.maximum(hi - lo, 1e-300)
+    cell = max(0.5 * h, float(np.prod(ext) / MAX_CELLS) ** (1.0 / 3.0))
+    shape = np.maximum(np.ceil(ext / cell).astype(np.int64), 1)
+    while int(np.prod(shape)) > MAX_CELLS:  # rounding up can overshoot the cap
+        cell *= 1.01
+        shape = np.maximum(np.ceil(ext / cell).astype(np.int64), 1)
+    return lo, cell, shape
+
+
+@numba.njit(parallel=True, cache=True)
+def _near_cells(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h):
+    """1 where some triangle's box comes within h + half a cell diagonal of the cell centre."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    near = np.zeros(nx * ny * nz, np.int8)
+    reach = h + 0.5 * math.sqrt(3.0) * cell
+    for i in prange(nx):
+        out = np.empty(1, np.int64)
+        stack = np.empty(STACK, np.int64)
+        for j in range(ny):
+            for k in range(nz):
+                c0 = lo[0] + (i + 0.5) * cell
+                c1 = lo[1] + (j + 0.5) * cell
+                c2 = lo[2] + (k + 0.5) * cell
+                if ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, c0, c1, c2, reach,
+                              out, stack) > 0:
+                    near[(i * ny + j) * nz + k] = 1
+    return near
+
+
+@numba.njit(cache=True)
+def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
+               face_normal, edge_pn, vertex_pn):
+    """Cell states: NEAR, or the indicator of the far cell's connected surface-free region."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    n = nx * ny * nz
+    state = np.full(n, NEAR, np.int8)
+    seen = near.copy()
+    queue = np.empty(n, np.int64)
+    stack = np.empty(STACK, np.int64)
+    sd2 = np.empty(STACK)
+    for seed in range(n):
+        if seen[seed]:
+            continue
+        k = seed % nz
+        j = (seed // nz) % ny
+        i = seed // (ny * nz)
+        x0 = lo[0] + (i + 0.5) * cell
+        x1 = lo[1] + (j + 0.5) * cell
+        x2 = lo[2] + (k + 0.5) * cell
+        face, _, region, kk, qx, qy, qz = nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi,
+                                                       order, V, F, x0, x1, x2, np.inf, stack, sd2)
+        value = FAR_FLUID
+        if _inside9(x0, x1, x2, face, region, kk, qx, qy, qz, face_normal, edge_pn, vertex_pn, F):
+            value = FAR_SOLID
+        # flood the surface-free region (6-connected) with that value
+        head = 0
+        tail = 1
+        queue[0] = seed
+        seen[seed] = 1
+        while head < tail:
+            c = queue[head]
+            head += 1
+            state[c] = value
+            ck = c % nz
+            cj = (c // nz) % ny
+            ci = c // (ny * nz)
+            for d in range(6):
+                ai, aj, ak = ci, cj, ck
+                if d == 0:
+                    ai -= 1
+                elif d == 1:
+                    ai += 1
+                elif d == 2:
+                    aj -= 1
+                elif d == 3:
+                    aj += 1
+                elif d == 4:
+                    ak -= 1
+                else:
+                    ak += 1
+                if ai < 0 or aj < 0 or ak < 0 or ai >= nx or aj >= ny or ak >= nz:
+                    continue
+                a = (ai * ny + aj) * nz + ak
+                if not seen[a]:
+                    seen[a] = 1
+                    queue[tail] = a
+                    tail += 1
+    return state
+
+
+def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
+    """(origin (3,), cell size, shape (3,) int64, state (cells,) int8) of the far-field grid."""
+    V = np.asarray(V, dtype=np.float64)
+    if len(F) == 0:
+        return np.zeros(3), 1.0, np.ones(3, np.int64), np.full(1, NEAR, np.int8)
+    lo, cell, shape = grid_for(V.min(axis=0), V.max(axis=0), h)
+    near = _near_cells(*bvh, lo, cell, shape, h)
+    state = _label_far(near, shape, lo, cell, *bvh, V, F, face_normal, edge_pn, vertex_pn)
+    return lo, float(cell), shape, state
+
+
+@numba.njit(cache=True, inline="always")
+def cell_state(grid_lo, grid_cell, grid_shape, grid_state, outside, x0, x1, x2):
+    """NEAR, FAR_FLUID or FAR_SOLID for a point (outside the grid: the value at infinity)."""
+    i = math.floor((x0 - grid_lo[0]) / grid_cell)
+    j = math.floor((x1 - grid_lo[1]) / grid_cell)
+    k = math.floor((x2 - grid_lo[2]) / grid_cell)
+    if i < 0 or j < 0 or k < 0 or i >= grid_shape[0] or j >= grid_shape[1] or k >= grid_shape[2]:
+        return outside
+    return grid_state[(i * grid_shape[1] + j) * grid_shape[2] + k]
