@@ -5,7 +5,7 @@ The public API is this small lazy facade (each name loads its layer on first use
 - :func:`prepare_mesh`, :class:`Scene`, :func:`load_scene` — mesh → scene (``sphprep.prep``)
 - :func:`bake_tables` — exact integrals → tables (``sphprep.bake``); :func:`load_tables`, :class:`Tables`
 - :func:`boundary_for` — the one-call entry: a :class:`Boundary` with shipped or given tables
-- :class:`Boundary` — the runtime evaluator of Algorithm 1 (``sphprep.runtime``), explicit tables or blocks
+- :class:`Boundary` — the compiled runtime (``sphprep.runtime``): Algorithm 1 or the exact path per particle, explicit tables
 - :func:`default_tables` — the shipped generic tables; :class:`SphprepError` — every refusal
 
 Layers (each imports only those before it): top-level modules, ``prep``, ``exact``, ``bake``,
@@ -28,7 +28,7 @@ _LAZY = {
     "load_tables": "sphprep.tables_file",
     "default_tables": "sphprep.facade",
     "boundary_for": "sphprep.facade",
-    "Boundary": "sphprep.runtime.evaluator",
+    "Boundary": "sphprep.runtime.boundary",
 }
 
 __all__ = ["__version__", "SphprepError", *_LAZY]

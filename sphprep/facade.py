@@ -1,24 +1,22 @@
-"""The policy that mixes layers, in one place: which tables a Boundary uses, and the exact cones.
+"""The policy that mixes layers, in one place: which tables a Boundary uses.
 
 :func:`boundary_for` is the one-call entry: with no tables it loads the shipped generic tables
-for the kernel and h (:func:`default_tables`); with generic tables it integrates the cones of
-the vertices those tables do not cover exactly at run time (``exact_cones=True``, from
-:mod:`sphprep.exact`) and warns about any vertex left without a residual. The runtime's
-:class:`~sphprep.runtime.evaluator.Boundary` itself takes explicit tables or blocks.
+for the kernel and h (:func:`default_tables`), refuses tables for another kernel or h, and builds
+the compiled runtime's :class:`~sphprep.runtime.boundary.Boundary`. Particles that the tables
+cannot serve exactly (a vertex with no residual table, sheets joining within the support,
+non-planar facets) take the runtime's exact path, so there is nothing to warn about here. The
+:class:`Boundary` itself takes explicit tables.
 """
 from __future__ import annotations
 
 import os
-import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from sphprep.errors import SphprepError, check_h
-from sphprep.exact.integrals import ExactConesFor
-from sphprep.runtime.evaluator import Boundary
-from sphprep.runtime.lookup import TableBlocks
+from sphprep.runtime.boundary import Boundary
 from sphprep.tables_file import KERNEL_NAMES, Tables, load_tables
 
 #: where shipped default tables are looked for (besides $SPHPREP_TABLES_DIR)
@@ -54,15 +52,15 @@ def default_tables(kernel: str = "poly6", h: float | None = None) -> Tables:
 
 
 def boundary_for(scene: Any, tables: Tables | None = None, *, h: float | None = None, kernel: str | None = None,
-                 exact_cones: bool = True, **kw: Any) -> Boundary:
+                 threads: int | None = None) -> Boundary:
     """A :class:`Boundary` for ``scene``: the one-call entry of the Python API.
 
     ``tables``: baked tables (scene or generic); None picks the shipped generic tables for
     ``kernel`` (default: the scene's kernel, else poly6) and ``h`` (default: the scene's h).
-    With generic tables, vertices that are not orthogonal corners or saddles get their cone
-    integrated exactly at run time (``exact_cones=True``: exact, slower within 1.5 h of them) or
-    no residual (``exact_cones=False``: up to ~0.5 off near them, with a warning).
-    ``kw`` goes to :class:`Boundary` (``threads=``).
+    Tables for another kernel or h than the ones asked for are refused. With generic tables,
+    particles near a vertex that is not an orthogonal corner or saddle take the exact path
+    (docs/method.md §7): exact, slower there; scene tables make more of them table particles.
+    ``threads`` caps numba's thread count for the Boundary's calls.
     """
     if h is not None:
         h = check_h(h)
@@ -77,20 +75,4 @@ def boundary_for(scene: Any, tables: Tables | None = None, *, h: float | None = 
     if h is not None and not np.isclose(h, float(tables.h), rtol=1e-9):
         raise SphprepError(f"the tables are set for h = {tables.h:g}, not h = {h:g}; use tables for "
                            f"the same h (tables.with_h or default_tables(kernel, h={h:g}))")
-    blocks: Any = TableBlocks(scene, tables)
-    uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
-    if tables.scope == "generic" and uncovered and exact_cones:
-        # generic tables know only orthogonal corners: the other vertices' cones are
-        # integrated exactly at run time (slower near them; bake scene tables for speed)
-        blocks = ExactConesFor(blocks, scene)
-        uncovered = int(np.count_nonzero(np.asarray(blocks.vertex_support) <= 0))
-    if tables.scope == "generic" and uncovered:
-        warnings.warn(
-            f"{uncovered} of {len(blocks.vertex_support)} shared vertices have no residual (the generic "
-            "tables cover only orthogonal corners and saddles"
-            + (", and exact cones were turned off" if not exact_cones else "; these cones are not planar") +
-            "): within about 1.5 h of them gamma can be off by up to ~0.5; bake scene tables "
-            "(sphprep tables --scene) for exact results", stacklevel=2)
-    boundary = Boundary(scene, blocks, **kw)
-    boundary.tables = tables
-    return boundary
+    return Boundary(scene, tables, threads=threads)

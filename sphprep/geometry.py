@@ -1,11 +1,13 @@
-"""Pure-numpy geometry shared by mesh preparation, the exact blocks and the baker (one copy of each).
+"""Pure-numpy geometry shared by mesh preparation, the exact blocks, the baker and the tools (one copy of each).
 
 - :func:`sector_angles`: the angle a vertex-cone facet sweeps (ONE convention for the degenerate case);
 - :func:`vertex_rays`, :func:`vertex_cones`, :func:`cone_problem`: the cone of every shared vertex;
 - :func:`directed_edge_twins`, :func:`edge_pseudonormals`, :func:`angle_weighted_normals`: pseudo-normals;
 - :func:`winding_numbers`, :func:`signed_volume`: inside/outside of a closed oriented mesh;
 - :func:`wedge_coords`, :func:`wedge_distances`: the cross-section frame of an edge table;
-- :func:`ray_distance`, :func:`sector_distance`: point-feature distances of a vertex cone.
+- :func:`ray_distance`, :func:`sector_distance`: point-feature distances of a vertex cone;
+- :func:`closest_point_region`, :func:`triangle_distance`, :func:`point_segment_distance`: exact
+  point-triangle and point-segment distances, vectorised over pairs (tools and tests).
 
 The runtime (``sphprep.runtime``) imports none of this: what it needs is stored in the scene file
 (``vertex_rays``, ``vertex_sector_angle``, the pseudo-normals; docs/scene-format.md).
@@ -128,6 +130,64 @@ def cone_problem(rays: np.ndarray, normals: np.ndarray) -> str | None:
     if np.any(alpha < 1e-7) or np.any(alpha > TWO_PI - 1e-7):
         return "one of its sectors has a zero angle"
     return None
+
+
+def closest_point_region(p, a, b, c):
+    """Closest point q on triangles (a, b, c) to points p (all (n,3)) and its feature.
+
+    Returns (q, code, k): code 0 = face interior, 1 = edge k (from corner k to corner k+1),
+    2 = corner k.  Voronoi-region test of Ericson, Real-Time Collision Detection §5.1.5.
+    """
+    ab, ac = b - a, c - a
+    ap, bp, cp = p - a, p - b, p - c
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v = np.where(denom != 0, vb / denom, 0.0)
+        w = np.where(denom != 0, vc / denom, 0.0)
+        t_ab = np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0)
+        t_ca = np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0)
+        e = (d4 - d3) + (d5 - d6)
+        t_bc = np.where(e != 0, (d4 - d3) / e, 0.0)
+    q = a + ab * v[:, None] + ac * w[:, None]
+    code = np.zeros(len(p), np.int8)
+    k = np.zeros(len(p), np.int8)
+    # innermost regions first, so that the vertex regions (checked last) win ties
+    for mask, point, cc, kk in (
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), lambda: b + (c - b) * t_bc[:, None], 1, 1),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), lambda: a + ac * t_ca[:, None], 1, 2),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), lambda: a + ab * t_ab[:, None], 1, 0),
+        ((d6 >= 0) & (d5 <= d6), lambda: c, 2, 2),
+        ((d3 >= 0) & (d4 <= d3), lambda: b, 2, 1),
+        ((d1 <= 0) & (d2 <= 0), lambda: a, 2, 0),
+    ):
+        if mask.any():
+            q = np.where(mask[:, None], point(), q)
+            code[mask] = cc
+            k[mask] = kk
+    return q, code, k
+
+
+def triangle_distance(p, a, b, c):
+    """Euclidean distance from points p to triangles (a, b, c); all arrays (n, 3)."""
+    q, _, _ = closest_point_region(p, a, b, c)
+    return np.linalg.norm(p - q, axis=1)
+
+
+def point_segment_distance(p, a, b):
+    """Distance from points p to segments [a, b]; arrays (n, 3)."""
+    ab = b - a
+    L2 = _dot(ab, ab)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(L2 > 0, _dot(p - a, ab) / L2, 0.0)
+    # beyond an end the distance is computed to the end point itself, exactly as the vertex
+    # cone's ray_distance does, so that a particle at distance h from a vertex sees the edge
+    # active (or not) in both the scene sum and the vertex residual
+    q = np.where((t <= 0)[:, None], a, np.where((t >= 1)[:, None], b, a + ab * t[:, None]))
+    return np.linalg.norm(p - q, axis=1)
 
 
 def ray_distance(p: np.ndarray, a: np.ndarray, u: np.ndarray) -> np.ndarray:

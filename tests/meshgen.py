@@ -107,6 +107,22 @@ def icosphere(subdivisions=1, radius=1.0):
     return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
 
 
+def torus(major=1.0, minor=0.35, n_major=32, n_minor=16):
+    """Torus about the z axis (a curved surface of genus 1: every vertex its own cone shape)."""
+    u = np.arange(n_major) * 2 * np.pi / n_major
+    w = np.arange(n_minor) * 2 * np.pi / n_minor
+    U, W = np.meshgrid(u, w, indexing="ij")
+    ring = major + minor * np.cos(W)
+    v = np.stack([ring * np.cos(U), ring * np.sin(U), minor * np.sin(W)], axis=-1).reshape(-1, 3)
+    f = []
+    for i in range(n_major):
+        for j in range(n_minor):
+            a, b = i * n_minor + j, ((i + 1) % n_major) * n_minor + j
+            c, d = ((i + 1) % n_major) * n_minor + (j + 1) % n_minor, i * n_minor + (j + 1) % n_minor
+            f += [(a, b, c), (a, c, d)]  # counter-clockwise seen from outside: normals out of the tube
+    return v, np.array(f, dtype=np.int64)
+
+
 def soup(vertices, faces, jitter=0.0, seed=0):
     """The same triangles with every corner its own vertex (an STL-like soup), optionally jittered."""
     rng = np.random.default_rng(seed)

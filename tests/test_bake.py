@@ -15,7 +15,7 @@ from sphprep.bake.spline import EdgeLookup, GridStack, PlaneLookup
 from sphprep.exact.integrals import ExactBlocks
 from sphprep.geometry import wedge_distances
 from sphprep.prep.scene import prepare_mesh
-from sphprep.runtime.lookup import TableBlocks
+import runtime_blocks as rb
 
 SMALL = {"plane": 128, "edge": (12, 16), "octant": 12, "slice": 16, "vertex": 10}
 H = 0.2
@@ -140,14 +140,14 @@ def test_orthogonal_supports_measured_corners_h_saddles_sqrt2(generic):
 def test_generic_tables_cover_box_and_l_prism_through_table_blocks(generic):
     for mesh, n_saddles in ((meshgen.box(), 0), (meshgen.l_prism(), 2)):
         sc = prepare_mesh(mesh, fluid="outside")
-        tb = TableBlocks(sc, generic.with_h(H))
-        assert np.all(tb.vertex_support > 0)  # every vertex of an axis-aligned polyhedron is covered
-        assert np.sum(tb.vertex_support > 1.2 * H) == n_saddles
+        model = rb.model_of(sc, generic.with_h(H))
+        support = rb.vertex_support(model)
+        assert np.all(support > 0)  # every vertex of an axis-aligned polyhedron is covered
+        assert np.sum(support > 1.2 * H) == n_saddles
         rng = np.random.default_rng(14)
         vid = rng.integers(0, len(sc.vertex_position), 600)
         pts = sc.vertex_position[vid] + rng.uniform(-1, 1, (600, 3)) * H
-        v, g = tb.cone(vid, pts)
-
+        v, g = rb.cone(model, vid, pts)
         ve, ge = ExactBlocks(sc, "poly6", H).cone(vid, pts)
         assert np.max(np.abs(v - ve)) <= 4 * generic.entries["octant"].max_error
 
@@ -219,7 +219,7 @@ def test_icosphere_what_is_left_out_at_a_given_tol():
     assert np.all(t.scene_map["vertex_shape"] == -1) and np.all(t.scene_map["vertex_support"] == 0)
     notes = [n for n in t.left_out if n.startswith("vertex shape")]
     assert len(notes) == 2 and all("stays below tol 1.5" in n for n in notes)
-    assert TableBlocks(sc, t).vertex_support.max() == 0.0
+    assert rb.vertex_support(rb.model_of(sc, t)).max() == 0.0
 
 
 def test_scenes_without_shared_vertices_or_edges():
@@ -280,17 +280,18 @@ def test_shape_grouping_is_rotation_not_reflection():
 
 
 def _check_scene_blocks(sc, tables):
-    """TableBlocks for a scene table set agrees with exact blocks within the recorded errors."""
-    tb = TableBlocks(sc, tables)
+    """The runtime's vertex tables for a scene table set agree with the exact cones within the recorded errors."""
+    model = rb.model_of(sc, tables)
+    support = rb.vertex_support(model)
     ex = ExactBlocks(sc, "poly6", H)
     rng = np.random.default_rng(17)
-    ids = np.flatnonzero(tb.vertex_support > 0)
+    ids = np.flatnonzero(support > 0)
     vid = rng.choice(ids, 500)
-    rad = tb.vertex_support[vid]
+    rad = support[vid]
     u = rng.normal(size=(500, 3))
     pts = sc.vertex_position[vid] + u / np.linalg.norm(u, axis=1, keepdims=True) * (
         rad * np.cbrt(rng.uniform(0, 1, 500)))[:, None]
-    v, g = tb.cone(vid, pts)
+    v, g = rb.cone(model, vid, pts)
     ve, ge = ex.cone(vid, pts)
     worst = max(tables.entries[k].max_error for k in tables.entries if k.startswith("vertices/"))
     assert np.max(np.abs(v - ve)) <= 1.5 * worst

@@ -205,12 +205,13 @@ def test_cli_quick_json(tmp_path):
     assert rows == json.loads((out / "results.json").read_text())
     by = {(r["method"], r["setting"]): r for r in rows}
     methods = {r["method"] for r in rows}
-    assert {"exact-reference", "planes-only", "boundary-particles", "akinci", "grid-map", "alg1-exact",
-            "sphprep-scene"} <= methods
+    assert {"exact-reference", "planes-only", "boundary-particles", "akinci", "grid-map",
+            "sphprep-scene", "sphprep-generic"} <= methods
     assert by["exact-reference", ""]["max_error"] == 0.0
-    # obvious orderings: Algorithm 1 is exact on a cube up to rounding, its cubic tables beat the
-    # h/2 lattice, which beats the plane sum; finer lattices and grids do better
-    assert by["alg1-exact", ""]["max_error"] < 1e-8
+    # obvious orderings: on a cube the runtime is exact to the tables' error (generic tables cover
+    # its orthogonal corners), its cubic tables beat the h/2 lattice, which beats the plane sum;
+    # finer lattices and grids do better
+    assert by["sphprep-generic", "shipped cubic"]["max_error"] < 1e-5
     cubic = [r for r in rows if r["method"] == "sphprep-scene" and r["setting"].endswith("cubic")][0]
     assert cubic["max_error"] < by["boundary-particles", "h/2"]["max_error"] < by["planes-only", ""]["max_error"]
     assert by["boundary-particles", "h/4"]["max_error"] < by["boundary-particles", "h/2"]["max_error"]

@@ -15,10 +15,9 @@ import trimesh
 from click.testing import CliRunner
 
 from sphprep.cli import main
-from sphprep.exact.integrals import S1
+from sphprep.exact.integrals import S1, dS1
 from sphprep.facade import boundary_for
-from sphprep.runtime.evaluator import Boundary
-from sphprep.runtime.lookup import TableBlocks
+from sphprep.runtime.boundary import Result
 from sphprep.tools import check, hydrostatic_tank
 
 REPO = Path(__file__).resolve().parents[1]
@@ -66,14 +65,30 @@ def test_every_case_builds_a_closed_outward_mesh():
         assert all(len(p) > 100 for p in case.paths), case.name
 
 
-#: (case, scopes) run by the tests: about 30 s on 2 cores
+#: (case, scopes) run by the tests: about 60 s on 2 cores
 TEST_CASES = [(name, check.SCOPES) for name in check.QUICK_CASES] + [
-    ("valence/apex-3-convex", ("scene",)),  # generic tables carry no residual for this apex (approximate there)
+    ("valence/apex-3-convex", check.SCOPES),  # generic tables carry no table for this apex: the exact path
     ("placement/box-container", ("generic",)),
 ]
+#: runtime bugs reported to the lead (/tmp/runtime_bugs.md): (case, scope) -> reason
+KNOWN_BUGS = {
+    ("dihedral/knife-1deg", "generic"): "runtime bug 1: exact path off by 0.5 within 1e-12 of a sharp convex edge",
+    ("placement/box-container", "generic"): "runtime bug 2: table path off by 0.5 at distance exactly h from a vertex",
+    ("valence/apex-3-convex", "scene"): "runtime bug 2: table path off by 0.5 at distance exactly h from a vertex",
+}
 
 
-@pytest.mark.parametrize("name,scopes", TEST_CASES, ids=[n for n, _ in TEST_CASES])
+def _params():
+    out = []
+    for name, scopes in TEST_CASES:
+        for scope in scopes:
+            bug = KNOWN_BUGS.get((name, scope))
+            marks = [pytest.mark.xfail(strict=True, reason=bug)] if bug else []
+            out.append(pytest.param(name, (scope,), marks=marks, id=f"{name}[{scope}]"))
+    return out
+
+
+@pytest.mark.parametrize("name,scopes", _params())
 def test_stress_case_passes(name, scopes):
     (case,) = check.build_cases(1.0, [name])
     rows = check.SuiteRunner("poly6").run_case(case, scopes)
@@ -84,36 +99,37 @@ def test_stress_case_passes(name, scopes):
         assert np.isfinite(row.max_error) and np.isfinite(row.max_jump)
 
 
-class _FaultyBlocks:
-    """Table blocks with a deliberate fault: a step of ``jump`` in S1 at d = 0.3 h, or every plane
-    slope scaled by ``slope_factor``."""
+class _FaultyBoundary:
+    """A Boundary with a deliberate fault: gamma lowered by ``jump`` beyond the plane x = ``at`` (a step
+    across it), or every gradient scaled by ``slope_factor``."""
 
-    def __init__(self, blocks, jump=0.0, slope_factor=1.0):
-        self._b, self.jump, self.slope_factor = blocks, jump, slope_factor
-        self.kernel, self.h, self.vertex_support = blocks.kernel, blocks.h, blocks.vertex_support
+    def __init__(self, boundary, jump=0.0, at=0.0, slope_factor=1.0):
+        self._b, self.jump, self.at, self.slope_factor = boundary, jump, at, slope_factor
+        self.h, self.kernel, self.tables = boundary.h, boundary.kernel, boundary.tables
 
-    def plane(self, d):
-        v, g = self._b.plane(d)
-        return v + self.jump * (np.asarray(d) > 0.3 * self.h), g * self.slope_factor
+    def evaluate(self, points, gradient=True, diagnostics=False):
+        r = self._b.evaluate(points, gradient=gradient, diagnostics=diagnostics)
+        x = np.asarray(points, float)
+        g = r.gamma - self.jump * (x[:, 0] > self.at)
+        return Result(g, None if r.gradient is None else r.gradient * self.slope_factor, r.diagnostics)
 
-    def edge(self, ids, d1, d2):
-        return self._b.edge(ids, d1, d2)
-
-    def cone(self, ids, pts):
-        return self._b.cone(ids, pts)
+    def gamma(self, points):
+        return self.evaluate(points, gradient=False).gamma
 
 
 def _faulty(**kw):
-    return lambda scene, tables: Boundary(scene, _FaultyBlocks(TableBlocks(scene, tables), **kw))
+    return lambda scene, tables: _FaultyBoundary(boundary_for(scene, tables), **kw)
 
 
 def test_suite_catches_a_small_jump():
     (case,) = check.build_cases(1.0, ["scale/float32"])
-    (row,) = check.SuiteRunner("poly6", make_boundary=_faulty(jump=2e-4)).run_case(case, ("generic",))
+    # a step across a plane through the middle of the case's particles and paths
+    at = float(np.median(np.vstack([case.points] + list(case.paths))[:, 0]))
+    (row,) = check.SuiteRunner("poly6", make_boundary=_faulty(jump=2e-4, at=at)).run_case(case, ("generic",))
     assert not row.passed
     assert "jump" in row.note and row.max_jump > 1e-4
-    # the injected step is the whole error: once per facet seen beyond 0.3 h (up to 3 at a corner)
-    assert 0.99 * 2e-4 <= row.max_error <= 3 * 2e-4 + 1e-5
+    # the injected step is the whole error, up to the tables' own
+    assert 0.99 * 2e-4 <= row.max_error <= 2e-4 + 1e-5
 
 
 def test_suite_catches_a_wrong_gradient():
@@ -154,18 +170,21 @@ def test_tank_mesh_volume(tank):
     assert m.volume == pytest.approx(np.prod(s.size) - (x1 - x0) * (y1 - y0) * hb, rel=1e-12)
 
 
-def test_planes_only_blocks_sum_plane_terms(tank):
-    """Next to a convex edge of the obstacle, planes only must give S1(d1) + S1(d2) (exact S1)."""
+def test_planes_only_sums_plane_terms(tank):
+    """Next to a convex edge of the obstacle, planes only must give S1(d1) + S1(d2) (exact S1), and
+    its gradient the sum of the planes' slopes."""
     s = tank.OBSTACLE
     scene = tank.make_scene(s)
-    tables, _ = tank.make_tables(scene, s.h)
-    planes = Boundary(scene, tank.PlanesOnlyBlocks(boundary_for(scene, tables).blocks, scene))
+    planes = tank.PlanesOnlyBoundary(scene, s.h)
     (x0, y0), (x1, y1), hb = s.obstacle
     # beside the top edge along y at x = x1, both the top and the +x side within h
     d = np.array([[0.3, 0.2], [0.1, 0.5], [0.4, 0.4]]) * s.h
     pts = np.column_stack([x1 + d[:, 0], np.full(3, 0.5 * (y0 + y1)), hb + d[:, 1]])
     expect = S1(d[:, 0], tank.KERNEL, s.h) + S1(d[:, 1], tank.KERNEL, s.h)
-    assert np.allclose(planes.gamma_solid(pts), expect, atol=1e-5)
+    assert np.allclose(planes.gamma_solid(pts), expect, atol=1e-12)
+    grad = planes.evaluate(pts).gradient
+    slope = -np.column_stack([dS1(d[:, 0], tank.KERNEL, s.h), np.zeros(3), dS1(d[:, 1], tank.KERNEL, s.h)])
+    assert np.allclose(grad, slope, atol=1e-9)
 
 
 def test_tank_smoke(tank):

@@ -140,16 +140,39 @@ def _fresh(code: str) -> str:
 
 
 def _runtime_modules() -> list[str]:
-    # the modules moved into the runtime by the layout change (the compiled runtime adds more)
-    return ["sphprep.runtime", "sphprep.runtime.evaluator", "sphprep.runtime.lookup", "sphprep.runtime.index"]
+    # every module of the compiled runtime
+    return ["sphprep.runtime"] + sorted(f"sphprep.runtime.{p.stem}" for p in (ROOT / "sphprep" / "runtime").glob("*.py")
+                                        if p.stem != "__init__")
+
+
+#: what the runtime's own dependencies load is not counted: numba imports scipy when it is installed
+#: (and more of it when it compiles or loads compiled code), so scipy is forbidden only where numba
+#: does not load it; the static test below checks that the runtime itself never imports it
+BASELINE = ("import sys, numpy, numba, h5py\nbase = set(sys.modules)\n"
+            f"forbidden = tuple(m for m in {FORBIDDEN_FOR_RUNTIME!r} if m not in base)\n")
+#: the only third-party packages the runtime's modules import
+RUNTIME_THIRD_PARTY = {"numpy", "numba", "h5py"}
 
 
 def test_the_runtime_imports_alone():
     mods = _runtime_modules()
-    code = ("import sys\n" + "".join(f"import {m}\n" for m in mods) +
-            f"bad = sorted(m for m in sys.modules if m.startswith({FORBIDDEN_FOR_RUNTIME!r}))\n"
+    code = (BASELINE + "".join(f"import {m}\n" for m in mods) +
+            "bad = sorted(m for m in set(sys.modules) - base if m.startswith(forbidden))\n"
             "print(' '.join(bad))\n")
     assert _fresh(code).strip() == ""
+
+
+def test_the_runtime_imports_only_numpy_numba_h5py_and_the_standard_library():
+    bad = []
+    for path in sorted((PACKAGE / "runtime").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            for name in names:
+                top = name.split(".")[0]
+                if top not in RUNTIME_THIRD_PARTY | {"sphprep"} and top not in sys.stdlib_module_names:
+                    bad.append(f"{path.relative_to(ROOT)}:{node.lineno} imports {name}")
+    assert not bad, "\n".join(bad)
 
 
 def test_reading_a_scene_file_through_the_runtime_imports_no_prep_code(tmp_path):
@@ -158,15 +181,15 @@ def test_reading_a_scene_file_through_the_runtime_imports_no_prep_code(tmp_path)
     import meshgen
 
     path = prepare_mesh(meshgen.box(), fluid="inside", h=0.25).save(tmp_path / "box.h5")
-    code = ("import sys\n"
+    code = (BASELINE +
             "from sphprep.scene_file import read_scene\n"
             "from sphprep.tables_file import load_tables\n"
-            "from sphprep.runtime.evaluator import Boundary\n"
+            "from sphprep.runtime.boundary import Boundary\n"
             f"scene = read_scene({str(path)!r})\n"
             f"tables = load_tables({str(ROOT / 'tables' / 'generic-poly6.h5')!r}).with_h(0.25)\n"
             "b = Boundary(scene, tables)\n"
             "g = b.gamma([[0.5, 0.5, 0.5], [0.5, 0.5, 0.01]])\n"
             "assert abs(g[0] - 1.0) < 1e-12 and 0 < g[1] < 1, g\n"
-            f"bad = sorted(m for m in sys.modules if m.startswith({FORBIDDEN_FOR_RUNTIME!r}))\n"
+            "bad = sorted(m for m in set(sys.modules) - base if m.startswith(forbidden))\n"
             "print(' '.join(bad))\n")
     assert _fresh(code).strip() == ""

@@ -1,29 +1,39 @@
-"""The runtime evaluator (Algorithm 1) against the exact per-triangle reference.
+"""The compiled runtime (sphprep.runtime.boundary.Boundary, via sphprep.boundary_for) against the exact
+per-triangle reference.
 
-With exact blocks (``integrals.ExactBlocks``) the evaluator's only error is the model's, which
-docs/method.md §5 says is zero for one-sheet surfaces once every vertex has its residual, and the
-second-sheet rule makes thin plates exact away from their rims. With tables the error is the
-tables' interpolation error. Truth is always ``sphprep.exact.reference`` (exact to ~1e-12).
+Per particle the runtime takes the TABLE path (Algorithm 1 on the tables, exact up to their
+interpolation error) or the EXACT path (the closed-form per-triangle integral, exact up to
+rounding) where the tables cannot serve it: vertices without a table (curved meshes), sheets
+joining within the support (plate rims and corners), non-planar facets (docs/method.md §7).
+Truth is always ``sphprep.exact.reference`` (exact to ~1e-12) or a closed form.
 """
 from __future__ import annotations
 
+import pickle
+
+import numba
 import numpy as np
 import pytest
 import trimesh
 
 import meshgen
-from sphprep import SphprepError
+from sphprep import SphprepError, bake_tables
 from sphprep.exact import reference
+from sphprep.exact.cone import cone_solid
 from sphprep.exact.core import cone_core, cone_core_active
+from sphprep.exact.integrals import S1, S2, S2_grad, dS1
 from sphprep.facade import boundary_for, default_tables
-from sphprep.runtime.evaluator import Boundary
-from sphprep.exact.integrals import S1, S2, ExactBlocks, dS1, S2_grad
 from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.algorithm import EXACT, FAR, TABLE
+from sphprep.runtime.boundary import Boundary, path_shares
+from sphprep.runtime.evaluate import gamma_into
 
 H = 0.3
+#: the exact path's tolerance (rounding of the closed form; measured below 1e-14)
+EXACT_TOL = 1e-9
 
 
-def scene_of(mesh, fluid="outside", h=None):
+def scene_of(mesh, fluid="outside", h=H):
     v, f = mesh
     return prepare_mesh(trimesh.Trimesh(v, f, process=False), fluid=fluid, h=h)
 
@@ -33,63 +43,182 @@ def band_points(sc, h, n, seed=0, fluid_only=False):
     rng = np.random.default_rng(seed)
     lo = sc.vertices.min(0) - h
     hi = sc.vertices.max(0) + h
-    p = rng.uniform(lo, hi, (n * 4, 3))
-    ref = reference.Reference(sc.vertices, sc.faces, h)
-    g = ref.gamma(p)
+    p = rng.uniform(lo, hi, (n * 6, 3))
+    g = reference.Reference(sc.vertices, sc.faces, h).gamma(p)
     near = (g > 0) & (g < 1)
     if fluid_only:
         near &= g > 0.5
     return p[near][:n]
 
 
-def exact_boundary(sc, h=H):
-    return Boundary(sc, ExactBlocks(sc, "poly6", h))
+def feature_points(sc):
+    """Points exactly on the shared vertices, the middle of the shared edges and the facets."""
+    return np.vstack([sc.vertex_position.reshape(-1, 3), sc.edge_points.mean(axis=1).reshape(-1, 3),
+                      sc.facet_point.reshape(-1, 3)])
 
 
-SHAPES = {
-    "box-obstacle": (meshgen.box(), "outside"),
-    "box-container": (meshgen.box(), "inside"),
-    "l-prism": (meshgen.l_prism(), "outside"),
-    "l-prism-container": (meshgen.l_prism(), "inside"),
-    "prism-30": (meshgen.triangle_prism(30.0), "outside"),
-    "prism-150": (meshgen.triangle_prism(150.0), "outside"),
-    "pyramid": (meshgen.pyramid(), "outside"),
-    "pyramid-pit": (meshgen.pyramid(), "inside"),
-    "octahedron": (meshgen.octahedron(), "outside"),
+def errors(b, sc, pts, h=H):
+    """(gamma error, gradient error x h, result with diagnostics) against the reference."""
+    r = b.evaluate(pts, gradient=True, diagnostics=True)
+    g, gg = reference.Reference(sc.vertices, sc.faces, h).evaluate(pts)
+    return np.abs(r.gamma - g), np.linalg.norm(r.gradient - gg, axis=1) * h, r
+
+
+# ---- the exact path: what the tables cannot serve -------------------------------------------
+CURVED = {
+    "icosphere-obstacle": (meshgen.icosphere(2), "outside"),
+    "icosphere-container": (meshgen.icosphere(2), "inside"),
+    "torus": (meshgen.torus(), "outside"),
 }
 
 
-@pytest.mark.parametrize("name", list(SHAPES))
-def test_exact_blocks_reproduce_reference(name):
-    """Algorithm 1 + vertex residuals with exact blocks equals the exact integral (model error 0)."""
-    mesh, fluid = SHAPES[name]
+@pytest.mark.parametrize("name", list(CURVED))
+def test_curved_meshes_are_exact_with_generic_tables(name):
+    """Every vertex of a curved mesh is its own cone shape (no generic table): band particles take
+    the exact path and get the reference's answer to rounding (measured 8e-16, gradient 2e-15/h)."""
+    mesh, fluid = CURVED[name]
     sc = scene_of(mesh, fluid)
-    b = exact_boundary(sc)
-    pts = np.vstack([band_points(sc, H, 1500, seed=1), sc.vertex_position,
-                     sc.edge_points.mean(axis=1), sc.facet_point])
-    got = b.gamma(pts)
-    want = reference.gamma(sc, pts, H)
-    # 1e-15 from the plane and edge terms; the exact cone integral itself is good to ~2e-8 at
-    # points within 1e-9 of one of its rays (measured), which bounds the vertex terms there
-    assert np.max(np.abs(got - want)) < 5e-8, pts[np.argmax(np.abs(got - want))]
+    b = boundary_for(sc)
+    assert b.vertices_without_table == len(sc.vertex_position)
+    pts = np.vstack([band_points(sc, H, 1500, seed=1), feature_points(sc)])
+    err, gerr, r = errors(b, sc, pts)
+    assert err.max() <= EXACT_TOL, pts[np.argmax(err)]
+    assert gerr.max() <= 10 * EXACT_TOL
+    assert path_shares(r.diagnostics["path"])["exact"] > 0.99
 
 
-def test_thin_plate_second_sheet_rule_is_exact_away_from_rim():
-    """A plate of thickness h/3: the far face is seen from behind; the rule gives the slab integral."""
+@pytest.mark.parametrize("thickness", [3, 6])
+def test_thin_plates_with_rims_and_corners_are_exact_with_generic_tables(thickness):
+    """Plates of thickness h/3 and h/6: where the sheets join within the support (rims, corners) or a
+    sheet is seen from behind the particle takes the exact path (measured 7e-16); elsewhere the
+    table path with the sheet rule holds the tables' error (measured 9e-7)."""
+    t = H / thickness
+    sc = scene_of(meshgen.box(hi=(2.0, 1.5, t)))
+    b = boundary_for(sc)
+    rng = np.random.default_rng(thickness)
+    # the band, plus particles packed around the rims and corners
+    corners = sc.vertex_position[rng.integers(0, 8, 1500)] + rng.uniform(-H, H, (1500, 3))
+    pts = np.vstack([band_points(sc, H, 3000, seed=thickness), corners, feature_points(sc)])
+    err, gerr, r = errors(b, sc, pts)
+    path = r.diagnostics["path"]
+    exact = path == EXACT
+    assert exact.sum() > 1000 and (path == TABLE).sum() > 1000
+    assert err[exact].max() <= EXACT_TOL and gerr[exact].max() <= 10 * EXACT_TOL
+    assert err.max() <= 1e-5 and gerr.max() <= 1e-4
+    # particles within h of a corner in the plate's xy footprint see all three joined sheets fold back
+    near_corner = np.linalg.norm(pts[:, None, :2] - sc.vertex_position[None, :, :2], axis=2).min(axis=1) < 0.5 * t
+    assert np.all(path[near_corner & (r.gamma > 0) & (r.gamma < 1)] != FAR)
+
+
+def test_thin_plate_slab_closed_form():
+    """Above, below and inside the middle of a plate of thickness h/3: gamma' = S1(d_top) + S1(d_bottom) - 1,
+    to rounding where a sheet is seen from behind (exact path), to the plane table's error elsewhere."""
     sc = scene_of(meshgen.box(hi=(3.0, 3.0, H / 3)))
-    b = exact_boundary(sc)
-    rng = np.random.default_rng(3)
-    pts = np.c_[rng.uniform(1.0, 2.0, (4000, 2)), rng.uniform(-1.2 * H, H / 3 + 1.2 * H, 4000)]
-    got = b.gamma(pts)
-    want = reference.gamma(sc, pts, H)
-    assert np.max(np.abs(got - want)) < 1e-10
-    # and the closed form of the slab for a particle above the plate: S1(d_top) + S1(d_bottom) - 1
-    z = np.array([H / 3 + 0.1, H / 3 + 0.25])
+    b = boundary_for(sc)
+    z = np.array([H / 3 + 0.1, H / 3 + 0.25, -0.05, -0.2, 0.05])
     slab = S1(z - H / 3, "poly6", H) + S1(-z, "poly6", H) - 1.0
-    got = b.gamma_solid(np.c_[np.full(2, 1.5), np.full(2, 1.5), z])
-    assert np.allclose(got, slab, atol=1e-12)
+    r = b.evaluate(np.c_[np.full(5, 1.5), np.full(5, 1.5), z], diagnostics=True)
+    path = r.diagnostics["path"]
+    assert EXACT in path
+    err = np.abs(1.0 - r.gamma - slab)
+    assert err[path == EXACT].max() < 1e-12
+    assert err.max() <= b.tables.entries["plane"].max_error * 3
 
 
+def test_fandisk_non_planar_facets_are_exact(shared_meshes):
+    """Fandisk's facets merged within the coplanar tolerance are not planar and its vertices are
+    not orthogonal: with generic tables every band particle takes the exact path (measured 4e-15)."""
+    sc0 = prepare_mesh(shared_meshes / "fandisk.obj", fluid="outside")
+    V, F = sc0.vertices, sc0.faces
+    edge = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
+    for k in (1.0, 3.0):
+        h = k * edge
+        sc = prepare_mesh(shared_meshes / "fandisk.obj", fluid="outside", h=h)
+        b = boundary_for(sc)
+        assert b.facets_exact > 0
+        rng = np.random.default_rng(int(k))
+        tri = V[F]
+        f = rng.integers(0, len(F), 400)
+        pts = np.einsum("nk,nkj->nj", rng.dirichlet([1, 1, 1], 400), tri[f]) + rng.normal(size=(400, 3)) * 0.5 * h
+        err, gerr, r = errors(b, sc, pts, h)
+        band = (r.gamma > 0) & (r.gamma < 1)
+        assert band.sum() > 300
+        assert err.max() <= EXACT_TOL and gerr.max() <= 10 * EXACT_TOL
+
+
+# ---- the table path: polyhedral scenes --------------------------------------------------------
+HEX = [(np.cos(a), np.sin(a)) for a in np.arange(6) * np.pi / 3]
+POLYHEDRAL = {
+    "box-container": (meshgen.box(), "inside"),
+    "l-prism": (meshgen.l_prism(), "outside"),
+    "l-prism-container": (meshgen.l_prism(), "inside"),
+    "hex-prism": (meshgen.prism(HEX), "outside"),
+}
+
+
+@pytest.fixture(scope="module")
+def scene_tables():
+    out = {}
+    for name, (mesh, fluid) in POLYHEDRAL.items():
+        sc = scene_of(mesh, fluid)
+        out[name] = (sc, bake_tables(H, scene=sc, progress=None))
+    return out
+
+
+@pytest.mark.parametrize("name", list(POLYHEDRAL))
+def test_polyhedral_scenes_with_scene_tables_take_the_table_path(scene_tables, name):
+    sc, tables = scene_tables[name]
+    b = boundary_for(sc, tables)
+    assert b.vertices_without_table == 0
+    pts = np.vstack([band_points(sc, H, 3000, seed=21), feature_points(sc)])
+    err, gerr, r = errors(b, sc, pts)
+    assert err.max() <= 1e-4, pts[np.argmax(err)]
+    assert gerr.max() <= 1e-3
+    assert path_shares(r.diagnostics["path"])["table"] > 0.95
+
+
+@pytest.mark.parametrize("name", ["box-container", "l-prism", "l-prism-container"])
+def test_box_like_scenes_with_generic_tables_take_the_table_path(name):
+    """Orthogonal corners and saddles are what generic tables carry: table precision (measured 5e-7)."""
+    mesh, fluid = POLYHEDRAL[name]
+    sc = scene_of(mesh, fluid)
+    b = boundary_for(sc)
+    assert b.vertices_without_table == 0
+    pts = np.vstack([band_points(sc, H, 3000, seed=22), feature_points(sc)])
+    err, gerr, r = errors(b, sc, pts)
+    assert err.max() <= 1e-5 and gerr.max() <= 1e-4
+    assert path_shares(r.diagnostics["path"])["table"] > 0.95
+
+
+def test_vertices_without_a_table_send_their_particles_to_the_exact_path():
+    """The pyramid's five vertices are not orthogonal: with generic tables the particles near them are
+    exact, the rest hold the tables' error; no warning is needed."""
+    import warnings
+
+    sc = scene_of(meshgen.pyramid(), "outside")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        b = boundary_for(sc)
+    assert b.vertices_without_table == 5
+    pts = np.vstack([band_points(sc, H, 3000, seed=31), feature_points(sc)])
+    err, _, r = errors(b, sc, pts)
+    near = np.linalg.norm(pts[:, None] - sc.vertex_position[None], axis=2).min(axis=1) < 0.5 * H
+    assert np.all(r.diagnostics["path"][near] == EXACT)
+    assert err[near].max() <= EXACT_TOL
+    assert err.max() <= 1e-5
+
+
+def test_scene_tables_are_exact_to_their_error_on_sharp_shapes():
+    for mesh, fluid in ((meshgen.triangle_prism(30.0), "outside"), (meshgen.octahedron(), "outside"),
+                        (meshgen.pyramid(), "inside")):
+        sc = scene_of(mesh, fluid)
+        b = boundary_for(sc, bake_tables(H, scene=sc, progress=None))
+        pts = band_points(sc, H, 1500, seed=32)
+        err, _, _ = errors(b, sc, pts)
+        assert err.max() <= 1e-4, (fluid, err.max())
+
+
+# ---- properties of the answer -------------------------------------------------------------------
 def test_order_independence():
     """Permuting faces (hence facets, edges and vertices in the file) changes nothing beyond 1e-12."""
     v, f = meshgen.l_prism()
@@ -100,15 +229,14 @@ def test_order_independence():
     inv = np.argsort(vperm)
     sc2 = scene_of((v[vperm], inv[f[perm]]))
     pts = band_points(sc1, H, 3000, seed=6)
-    g1 = exact_boundary(sc1).gamma(pts)
-    g2 = exact_boundary(sc2).gamma(pts)
-    assert np.max(np.abs(g1 - g2)) < 1e-12
+    assert np.max(np.abs(boundary_for(sc1).gamma(pts) - boundary_for(sc2).gamma(pts))) < 1e-12
 
 
-def test_pose_invariance():
+@pytest.mark.parametrize("mesh, fluid", [(meshgen.pyramid(), "outside"), (meshgen.icosphere(1), "inside")])
+def test_pose_invariance(mesh, fluid):
     """Moving the body and the particles together changes nothing; gradients rotate with the body."""
-    sc = scene_of(meshgen.pyramid())
-    b = exact_boundary(sc)
+    sc = scene_of(mesh, fluid)
+    b = boundary_for(sc)
     pts = band_points(sc, H, 2000, seed=7)
     r0 = b.evaluate(pts, gradient=True)
     q, _ = np.linalg.qr(np.random.default_rng(8).normal(size=(3, 3)))
@@ -119,42 +247,48 @@ def test_pose_invariance():
     r1 = b.evaluate(pts @ q.T + t, gradient=True)
     assert np.max(np.abs(r1.gamma - r0.gamma)) < 1e-10
     assert np.max(np.abs(r1.gradient - r0.gradient @ q.T)) < 1e-8
+    with pytest.raises(SphprepError, match="orthonormal"):
+        b.set_pose(2 * np.eye(3))
 
 
 def test_gradient_matches_finite_differences_and_reference():
     sc = scene_of(meshgen.l_prism())
-    b = exact_boundary(sc)
-    pts = band_points(sc, H, 400, seed=9, fluid_only=True)
+    b = boundary_for(sc, bake_tables(H, scene=sc, progress=None))
+    pts = band_points(sc, H, 500, seed=23, fluid_only=True)
     g = b.gamma_gradient(pts)
-    eps = 1e-6
+    eps = 1e-5 * H
     fd = np.stack([(b.gamma(pts + eps * e) - b.gamma(pts - eps * e)) / (2 * eps) for e in np.eye(3)], axis=1)
-    assert np.max(np.abs(g - fd)) < 1e-6
+    # the interpolants are C2 inside cells; a central difference straddling a feature's entry
+    # into the sphere sees the tables' own error divided by the step, so compare robustly
+    assert np.quantile(np.abs(g - fd).max(axis=1), 0.99) < 1e-3 / H
     ref = reference.gamma_gradient(sc, pts, H)
-    assert np.max(np.abs(g - ref)) < 1e-7
+    assert np.max(np.abs(g - ref)) < 1e-3 / H
 
 
 def test_continuity_along_paths():
-    """No jump when features enter or leave the sphere: the evaluator's largest step change on
-    fine paths is no larger than the exact reference's own on the same steps (+ tiny slack)."""
+    """No jump when features enter or leave the sphere or a particle changes path: the largest
+    step change on fine paths exceeds the reference's own on the same steps by at most twice the
+    tables' error."""
     sc = scene_of(meshgen.pyramid(), "inside")
-    b = exact_boundary(sc)
+    b = boundary_for(sc)
     rng = np.random.default_rng(11)
     starts = band_points(sc, H, 40, seed=12)
     dirs = rng.normal(size=(40, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    step = 1e-3 * H
-    s = np.arange(-600, 600) * step
+    s = np.arange(-600, 600) * 1e-3 * H
     pts = (starts[:, None, :] + s[None, :, None] * dirs[:, None, :]).reshape(-1, 3)
-    got = b.gamma(pts).reshape(40, -1)
+    r = b.evaluate(pts, gradient=False, diagnostics=True)
+    got = r.gamma.reshape(40, -1)
     want = reference.gamma(sc, pts, H).reshape(40, -1)
-    jump = np.max(np.abs(np.diff(got, axis=1)))
-    ref_jump = np.max(np.abs(np.diff(want, axis=1)))
-    assert jump <= ref_jump * 1.0001 + 1e-10
+    switches = np.count_nonzero(np.diff(r.diagnostics["path"].reshape(40, -1), axis=1))
+    assert switches > 10  # the paths do cross from one path to the other
+    E = max(e.max_error for e in b.tables.entries.values())
+    assert np.max(np.abs(np.diff(got, axis=1)) - np.abs(np.diff(want, axis=1))) <= 2 * E + 1e-12
 
 
 def test_penetration_and_surface_points_are_finite_and_flagged():
     sc = scene_of(meshgen.box(lo=(-4.0, -4.0, -4.0), hi=(1.0, 1.0, 1.0)))
-    b = exact_boundary(sc)
+    b = boundary_for(sc)
     pts = np.array([[-1.5, -1.5, -1.5],  # deep inside: no active feature
                     [0.5, 0.5, 1.0], [1.0, 1.0, 0.5], [1.0, 1.0, 1.0],  # on a face, an edge, a vertex
                     [0.5, 0.5, 1.0 - 0.01 * H], [0.5, 0.5, 1.0 - 10 * H],  # behind the wall
@@ -162,34 +296,99 @@ def test_penetration_and_surface_points_are_finite_and_flagged():
     r = b.evaluate(pts, gradient=True, diagnostics=True)
     assert np.all(np.isfinite(r.gamma)) and np.all(np.isfinite(r.gradient))
     assert np.all((r.gamma >= 0) & (r.gamma <= 1))
-    assert np.allclose(r.gamma, reference.gamma(sc, pts, H), atol=1e-9)
-    assert list(r.diagnostics["inside"]) == [True, False, False, False, True, True, False]
-    assert list(r.diagnostics["planes"]) == [0, 1, 2, 3, 1, 0, 0]
-    assert list(r.diagnostics["edges"]) == [0, 0, 1, 3, 0, 0, 0]
+    assert np.allclose(r.gamma, reference.gamma(sc, pts, H), atol=1e-5)
+    d = r.diagnostics
+    assert list(d["inside"]) == [True, False, False, False, True, True, False]
+    assert list(d["path"]) == [FAR, TABLE, TABLE, TABLE, TABLE, FAR, FAR]
+    assert list(d["planes"]) == [0, 1, 2, 3, 1, 0, 0]
+    assert list(d["edges"]) == [0, 0, 1, 3, 0, 0, 0]
+    assert set(path_shares(d["path"])) == {"far", "table", "exact"}
 
 
 def test_nan_positions_are_refused():
-    sc = scene_of(meshgen.box())
-    b = exact_boundary(sc)
+    b = boundary_for(scene_of(meshgen.box()))
     with pytest.raises(SphprepError, match="NaN or inf"):
-        b.gamma(np.array([[0.0, 0.0, np.nan]]))
+        b.gamma(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, np.nan]]))
+    with pytest.raises(SphprepError, match=r"\(N, 3\)"):
+        b.gamma(np.zeros((3, 2)))
 
 
 def test_float32_input_accepted():
-    sc = scene_of(meshgen.box(), "inside")
-    b = exact_boundary(sc)
+    sc = scene_of(meshgen.icosphere(1), "inside")
+    b = boundary_for(sc)
     pts = band_points(sc, H, 500, seed=13)
     g64 = b.gamma(pts)
     g32 = b.gamma(pts.astype(np.float32))
     assert g32.dtype == np.float64
     assert np.max(np.abs(g32 - b.gamma(pts.astype(np.float32).astype(np.float64)))) == 0.0
     assert np.max(np.abs(g32 - g64)) < 1e-5
+    assert b.evaluate(pts, dtype=np.float32).gamma.dtype == np.float32
 
 
+def test_pickling_round_trip_gives_identical_results():
+    for mesh, fluid in ((meshgen.l_prism(), "outside"), (meshgen.icosphere(1), "inside")):
+        sc = scene_of(mesh, fluid)
+        b = boundary_for(sc)
+        b.set_pose(np.eye(3), [0.1, -0.2, 0.3])
+        pts = band_points(sc, H, 800, seed=14) + [0.1, -0.2, 0.3]
+        b2 = pickle.loads(pickle.dumps(b))
+        r1 = b.evaluate(pts, diagnostics=True)
+        r2 = b2.evaluate(pts, diagnostics=True)
+        assert np.array_equal(r1.gamma, r2.gamma) and np.array_equal(r1.gradient, r2.gradient)
+        for k in r1.diagnostics:
+            assert np.array_equal(r1.diagnostics[k], r2.diagnostics[k]), k
+        assert b2.nbytes == b.nbytes
+
+
+def test_progress_and_threads():
+    sc = scene_of(meshgen.box(), "inside")
+    b = boundary_for(sc, threads=1)
+    seen = []
+    x = np.random.default_rng(15).uniform(0, 1, (1000, 3))
+    g = b.evaluate(x, progress=lambda done, total: seen.append((done, total))).gamma
+    assert seen[-1] == (1000, 1000)
+    assert np.array_equal(g, boundary_for(sc).gamma(x))
+
+
+@numba.njit
+def _solver_loop(m, x, R, t):
+    """A solver's own compiled code: gamma and its gradient for its particles, no Python in between,
+    then something with them (here the wall term of the density)."""
+    n = x.shape[0]
+    gamma = np.empty(n)
+    grad = np.empty((n, 3))
+    gamma_into(m, x, R, t, gamma, grad, np.empty(0, np.int8), np.empty(0, np.int32), np.empty(0, np.int32),
+               np.empty(0, np.int32), np.empty(0, np.bool_))
+    wall = 0.0
+    for i in range(n):
+        wall += 1.0 - gamma[i]
+    return gamma, grad, wall
+
+
+@numba.njit
+def _solver_loop_gamma_only(m, x, R, t):
+    n = x.shape[0]
+    gamma = np.empty(n)
+    gamma_into(m, x, R, t, gamma, np.empty((0, 3)), np.empty(0, np.int8), np.empty(0, np.int32),
+               np.empty(0, np.int32), np.empty(0, np.int32), np.empty(0, np.bool_))
+    return gamma
+
+
+def test_a_solvers_njit_code_calls_the_runtime_directly():
+    sc = scene_of(meshgen.pyramid(), "outside")  # table and exact particles both
+    b = boundary_for(sc)
+    pts = band_points(sc, H, 1000, seed=16)
+    R, t = np.eye(3), np.zeros(3)
+    gamma, grad, wall = _solver_loop(tuple(b.model), pts, R, t)
+    r = b.evaluate(pts, gradient=True)
+    assert np.array_equal(gamma, r.gamma) and np.array_equal(grad, r.gradient)
+    assert wall == pytest.approx(np.sum(1.0 - r.gamma))
+    assert np.array_equal(_solver_loop_gamma_only(tuple(b.model), pts, R, t), r.gamma)
+
+
+# ---- Algorithm 1's core for one cone (sphprep.exact.core, the baker's entry point) -------------
 def test_cone_core_plus_residual_is_exact_at_a_box_corner():
-    """cone_core (the baker's entry point) + C_v reproduces the exact cone integral."""
-    from sphprep.exact.cone import cone_solid
-
+    """cone_core + C_v reproduces the exact cone integral."""
     rays = np.array([[0, -1.0, 0], [0, 0, -1.0], [-1.0, 0, 0]])
     normals = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
     convex = np.ones(3, bool)
@@ -218,79 +417,26 @@ def test_cone_core_plus_residual_is_exact_at_a_box_corner():
     assert np.max(np.abs((value - exact)[r < 0.5 * H])) > 1e-3
 
 
-# ---- with tables: the error is the tables' interpolation error ---------------------------
-@pytest.fixture(scope="module")
-def l_prism_with_tables():
-    from sphprep import bake_tables
-
-    sc = scene_of(meshgen.l_prism(), "outside", h=H)
-    return sc, bake_tables(H, scene=sc, progress=None)
-
-
-def test_scene_tables_meet_1e_4_on_the_l_prism(l_prism_with_tables):
-    sc, tables = l_prism_with_tables
-    pts = np.vstack([band_points(sc, H, 6000, seed=21), sc.vertex_position, sc.edge_points.mean(axis=1)])
-    err = np.abs(boundary_for(sc, tables).gamma(pts) - reference.gamma(sc, pts, H))
-    assert err.max() < 1e-4
-
-
-def test_generic_tables_meet_1e_3_on_box_scenes():
-    for mesh, fluid in ((meshgen.box(), "inside"), (meshgen.l_prism(), "outside"),
-                        (meshgen.l_prism(), "inside")):
-        sc = scene_of(mesh, fluid, h=H)
-        pts = np.vstack([band_points(sc, H, 4000, seed=22), sc.vertex_position])
-        err = np.abs(boundary_for(sc).gamma(pts) - reference.gamma(sc, pts, H))
-        assert err.max() < 1e-3, (fluid, err.max())
-
-
-def test_table_gradient_consistent_with_gamma_and_reference(l_prism_with_tables):
-    sc, tables = l_prism_with_tables
-    b = boundary_for(sc, tables)
-    pts = band_points(sc, H, 500, seed=23, fluid_only=True)
-    g = b.gamma_gradient(pts)
-    eps = 1e-5 * H
-    fd = np.stack([(b.gamma(pts + eps * e) - b.gamma(pts - eps * e)) / (2 * eps) for e in np.eye(3)], axis=1)
-    # the interpolants are C2 inside cells; a central difference straddling a feature's entry
-    # into the sphere sees the tables' own error divided by the step, so compare robustly
-    assert np.quantile(np.abs(g - fd).max(axis=1), 0.99) < 1e-3 / H
-    ref = reference.gamma_gradient(sc, pts, H)
-    assert np.max(np.abs(g - ref)) < 2e-3 / H
-
-
+# ---- the facade's refusals -------------------------------------------------------------------
 def test_kernel_or_h_mismatch_is_refused():
-    sc = scene_of(meshgen.box(), "inside", h=H)
+    sc = scene_of(meshgen.box(), "inside")
     with pytest.raises(SphprepError, match="h"):
         boundary_for(sc, default_tables("poly6", h=2 * H))
-
-
-def test_generic_tables_warn_about_vertices_they_cannot_correct():
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        boundary_for(scene_of(meshgen.box(), "inside", h=H))  # all corners orthogonal: no warning
-    with pytest.warns(UserWarning, match="5 of 5 shared vertices"):
-        b = boundary_for(scene_of(meshgen.pyramid(), "outside", h=H), exact_cones=False)
-    assert b.uncovered_vertices == 5
-
-
-def test_generic_tables_with_exact_cones_are_accurate_at_non_orthogonal_vertices():
-    """The default: plane and edge terms from the shipped tables, the pyramid's five vertex cones
-    integrated exactly; the error is the tables' again."""
-    import warnings
-
-    sc = scene_of(meshgen.pyramid(), "outside", h=H)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        b = boundary_for(sc)
-    assert b.exact_cone_vertices == 5 and b.uncovered_vertices == 0
-    pts = np.vstack([band_points(sc, H, 3000, seed=31), sc.vertex_position])
-    err = np.abs(b.gamma(pts) - reference.gamma(sc, pts, H))
-    assert err.max() < 1e-4
+    with pytest.raises(SphprepError, match="h = 0.6"):
+        boundary_for(sc, default_tables("poly6", h=H), h=2 * H)
 
 
 def test_kernel_mismatch_between_request_and_tables_is_refused():
-    sc = scene_of(meshgen.box(), "inside", h=H)
+    sc = scene_of(meshgen.box(), "inside")
     with pytest.raises(SphprepError, match="cubic"):
         boundary_for(sc, default_tables("poly6", h=H), kernel="cubic")
     assert boundary_for(sc, default_tables("cubic", h=H), kernel="cubic").kernel == "cubic"
+
+
+def test_boundary_takes_file_paths(tmp_path):
+    sc = scene_of(meshgen.box(), "inside")
+    path = sc.save(tmp_path / "box.scene.h5")
+    tables = default_tables("poly6", h=H)
+    tpath = tables.save(tmp_path / "t.h5")
+    x = np.random.default_rng(17).uniform(0, 1, (200, 3))
+    assert np.array_equal(Boundary(path, tpath).gamma(x), boundary_for(sc, tables).gamma(x))

@@ -1,6 +1,6 @@
 """The runtime's compiled spatial index: jitted distance kernels, BVH queries, solid indicator.
 
-Truth: the numpy kernels of the evaluator's index module (for well-shaped triangles), an
+Truth: the numpy kernels of sphprep.geometry (for well-shaped triangles), an
 independent robust numpy distance (slivers), brute force over all boxes / faces, and the
 winding number (docs/architecture.md, "Solid indicator far from the surface").
 """
@@ -16,15 +16,12 @@ import pytest
 from sphprep.runtime import bvh as B
 from sphprep.runtime import distance as D
 
-try:  # the numpy index moved with the package reorganisation
-    from sphprep.runtime import index as npi
-except ImportError:  # pragma: no cover
-    from sphprep import index as npi
+from sphprep import geometry as npi
 
 import meshgen as mg
 
 RNG = np.random.default_rng(20240611)
-_np_segment_distance = getattr(npi, "point_segment_distance", None) or getattr(npi, "segment_distance")
+_np_segment_distance = npi.point_segment_distance
 
 
 # ---------------------------------------------------------------------------------------------
@@ -90,7 +87,7 @@ def _near_surface_points(V, F, n, eps, rng):
 def _solid_truth(points, V, F):
     """Clipped w(x) + c of docs/architecture.md (F oriented with normals out of the solid)."""
     vol = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6.0
-    w = npi.winding_number(points, V[F]) + (1.0 if vol < 0 else 0.0)
+    w = npi.winding_numbers(points, V[F]) + (1.0 if vol < 0 else 0.0)
     return w, np.abs(w - np.round(w)) < 1e-3
 
 

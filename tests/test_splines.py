@@ -1,18 +1,29 @@
-"""Runtime interpolation (sphprep.runtime.lookup) against independent truth: scipy, polynomials, geometry, exact cones.
+"""The runtime's table interpolation (sphprep.runtime.splines, sphprep.runtime.table_blocks) against
+independent truth: scipy, polynomials, the baker's numpy evaluator (sphprep.bake.spline), geometry,
+and the exact S1, S2 and vertex cones.
 
-Tables store cubic B-spline coefficients (schema 2): the runtime's GridStack evaluates them as they are,
-the baker's prefilter (sphprep.bake.spline) makes them from node values."""
+Tables store cubic B-spline coefficients (schema 2): the runtime evaluates them as they are, the
+baker's prefilter makes them from node values. The compiled functions are called point by point."""
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
+import meshgen
+import runtime_blocks as rb
 from sphprep.bake import tables as bake
-from sphprep.bake.spline import bspline_prefilter
+from sphprep.bake.spline import EdgeLookup, GridStack, PlaneLookup, bspline_prefilter
 from sphprep.exact.cone import cone_solid
-from sphprep.geometry import sector_angles, wedge_coords, wedge_distances
-from sphprep.runtime.lookup import EdgeLookup, GridStack, OctantLookup, PlaneLookup, orthogonal_octants
+from sphprep.exact.integrals import S1, S2, dS1
+from sphprep.facade import default_tables
+from sphprep.geometry import wedge_coords, wedge_distances
+from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.model import orthogonal_octants
+from sphprep.runtime.splines import bspline2, bspline3, hermite
+from sphprep.runtime.table_blocks import OCTANT
 
 RNG = np.random.default_rng(20240601)
 
@@ -25,6 +36,15 @@ def _random_rotation(rng):
     return q
 
 
+def _runtime_spline(coef, lo, step, x):
+    """(value (n,), gradient (n, ndim)) of the runtime's 2D or 3D B-spline at points x (n, ndim)."""
+    if coef.ndim == 2:
+        out = np.array([bspline2(coef, lo[0], step[0], lo[1], step[1], *p) for p in x])
+    else:
+        out = np.array([bspline3(coef, lo, step, *p) for p in x])
+    return out[:, 0], out[:, 1:]
+
+
 def test_prefilter_without_padding_is_scipy_mirror_filter():
     for shape in [(7,), (12, 9), (20, 15, 8)]:
         v = RNG.random(shape)
@@ -33,26 +53,21 @@ def test_prefilter_without_padding_is_scipy_mirror_filter():
         assert np.max(np.abs(ours - ref)) < 1e-13
 
 
-@pytest.mark.parametrize("ndim", [1, 2, 3])
-def test_gridstack_matches_scipy_and_finite_differences(ndim):
-    order = 3
-    rng = np.random.default_rng(ndim * 10 + order)
-    shape = (2,) + tuple(int(n) for n in rng.integers(8, 13, ndim))
-    values = rng.random(shape)
-    lo = rng.normal(size=(2, ndim))
-    step = 0.1 + rng.random((2, ndim))
-    coefs = np.stack([bspline_prefilter(values[k], tuple(range(ndim))) for k in range(2)])
-    grid = GridStack(coefs, lo, step)
-    n = 3000
-    which = rng.integers(0, 2, n)
-    idx = np.stack([rng.uniform(1, s - 2.001, n) for s in shape[1:]], axis=1)
-    x = lo[which] + idx * step[which]
-    value, grad = grid(x, which)
-    ref = np.empty(n)
-    for k in range(2):
-        m = which == k
-        ref[m] = ndimage.map_coordinates(coefs[k], idx[m].T, order=order, prefilter=False)
+@pytest.mark.parametrize("ndim", [2, 3])
+def test_runtime_splines_match_scipy_the_bake_evaluator_and_finite_differences(ndim):
+    rng = np.random.default_rng(ndim * 10 + 3)
+    shape = tuple(int(n) for n in rng.integers(8, 13, ndim))
+    coef = bspline_prefilter(rng.random(shape), tuple(range(ndim)))
+    lo = rng.normal(size=ndim)
+    step = 0.1 + rng.random(ndim)
+    n = 2000
+    idx = np.stack([rng.uniform(1, s - 2.001, n) for s in shape], axis=1)
+    x = lo + idx * step
+    value, grad = _runtime_spline(coef, lo, step, x)
+    ref = ndimage.map_coordinates(coef, idx.T, order=3, prefilter=False)
     assert np.max(np.abs(value - ref)) < 1e-12
+    bv, bg = GridStack(coef[None], lo[None], step[None])(x)
+    assert np.max(np.abs(value - bv)) < 1e-12 and np.max(np.abs(grad - bg)) < 1e-10
     eps = 1e-6
     # away from cell faces central differences are exact to O(eps^2)
     t = idx - np.floor(idx)
@@ -60,9 +75,7 @@ def test_gridstack_matches_scipy_and_finite_differences(ndim):
     for m in range(ndim):
         dx = np.zeros(ndim)
         dx[m] = eps
-        vp, _ = grid(x + dx, which)
-        vm, _ = grid(x - dx, which)
-        fd = (vp - vm) / (2 * eps)
+        fd = (_runtime_spline(coef, lo, step, x + dx)[0] - _runtime_spline(coef, lo, step, x - dx)[0]) / (2 * eps)
         assert np.max(np.abs(fd - grad[:, m])[inner]) < 1e-6
 
 
@@ -73,9 +86,9 @@ def test_cubic_reproduces_cubic_polynomials_up_to_the_domain_edge():
     axes = [lo[m] + step[m] * np.arange(n[m]) for m in range(3)]
     X, Y, Z = np.meshgrid(*axes, indexing="ij")
     f = lambda x, y, z: 0.3 * x**3 - x * y * z + 2 * y**2 * z - z**3 + 0.5  # noqa: E731
-    grid = GridStack(bspline_prefilter(f(X, Y, Z), (0, 1, 2))[None], lo, step)
-    pts = np.stack([RNG.uniform(a[1], a[-2], 4000) for a in axes], axis=1)
-    v, g = grid(pts)
+    coef = bspline_prefilter(f(X, Y, Z), (0, 1, 2))
+    pts = np.stack([RNG.uniform(a[1], a[-2], 2000) for a in axes], axis=1)
+    v, g = _runtime_spline(coef, lo, step, pts)
     x, y, z = pts.T
     assert np.max(np.abs(v - f(x, y, z))) < 1e-9
     exact_grad = np.stack([0.9 * x**2 - y * z, -x * z + 4 * y * z, -x * y + 2 * y**2 - 3 * z**2], axis=1)
@@ -84,15 +97,18 @@ def test_cubic_reproduces_cubic_polynomials_up_to_the_domain_edge():
 
 def test_plane_hermite_is_exact_for_cubics_and_clamps_outside():
     u = np.linspace(-1, 1, 17)
-    f = lambda x: 0.5 - 0.6 * x + 0.1 * x**3  # noqa: E731  (decreasing on [-1, 1])
+    f = lambda x: 0.5 - 0.6 * x + 0.1 * x**3  # noqa: E731  (decreasing on [-1, 1], in [0, 1])
     df = lambda x: -0.6 + 0.3 * x**2  # noqa: E731
-    plane = PlaneLookup(f(u), df(u), -1.0, u[1] - u[0])
+    values, slopes, step = f(u), df(u), u[1] - u[0]
     xs = RNG.uniform(-1, 1, 2000)
-    v, g = plane(xs)
-    assert np.max(np.abs(v - f(xs))) < 1e-13
-    assert np.max(np.abs(g - df(xs))) < 1e-12
-    v, g = plane(np.array([-3.0, 2.0]))
-    assert v[0] == pytest.approx(f(-1.0)) and v[1] == pytest.approx(f(1.0)) and np.all(g == 0.0)
+    out = np.array([hermite(values, slopes, -1.0, step, x) for x in xs])
+    assert np.max(np.abs(out[:, 0] - f(xs))) < 1e-13
+    assert np.max(np.abs(out[:, 1] - df(xs))) < 1e-12
+    bv, bg = PlaneLookup(values, slopes, -1.0, step)(xs)  # the baker's evaluator: the same numbers
+    assert np.max(np.abs(out[:, 0] - bv)) < 1e-14 and np.max(np.abs(out[:, 1] - bg)) < 1e-12
+    for x, want in ((-3.0, f(-1.0)), (2.0, f(1.0))):
+        v, g = hermite(values, slopes, -1.0, step, x)
+        assert v == pytest.approx(want) and g == 0.0
 
 
 def test_wedge_coordinates_are_the_cross_section_position():
@@ -111,19 +127,63 @@ def test_wedge_coordinates_are_the_cross_section_position():
         assert np.max(np.abs(e1 - d1)) < 1e-14 and np.max(np.abs(e2 - d2)) < 1e-14
 
 
-def test_edge_lookup_clamps_exactly_to_the_plane_table():
+def _table_model(h=1.0, **kw):
+    """A stand-in for the runtime model with only the fields the table blocks read."""
     u = np.linspace(-1, 1, 65)
-    s1 = 0.5 * (1 - u)  # any monotone profile: the clamp must return the plane lookup itself
-    plane = PlaneLookup(s1, -0.5 * np.ones_like(u), -1.0, u[1] - u[0])
-    grid = GridStack(np.full((1, 9, 9, 6), 0.3), np.array([0, -1.5, -0.5]), np.array([np.pi / 4, 0.375, 0.3]))
-    edge = EdgeLookup(grid, plane)
-    d2 = np.array([-0.4, 0.2, 0.9])
-    v, g1, g2 = edge(np.full(3, 1.0), np.full(3, -1.2), d2)
-    assert np.allclose(v, 0.5 * (1 - d2)) and np.allclose(g2, -0.5) and np.all(g1 == 0)
-    v, g1, g2 = edge(np.full(3, 1.0), d2, np.full(3, -1.0))
-    assert np.allclose(v, 0.5 * (1 - d2)) and np.allclose(g1, -0.5) and np.all(g2 == 0)
-    v, g1, g2 = edge(np.full(3, 1.0), np.array([1.0, 0.3, 5.0]), np.array([0.0, 1.0, -2.0]))
-    assert np.all(v == 0) and np.all(g1 == 0) and np.all(g2 == 0)
+    base = dict(plane_values=0.5 * (1 - u), plane_slopes=-0.5 * np.ones_like(u), plane_lo=-1.0,
+                plane_step=float(u[1] - u[0]), h=h, edge_beta=np.array([np.pi / 2]), edge_slice=np.array([-1]),
+                edge_generic=np.full((9, 9, 6), 0.3), edge_generic_lo=np.array([0.0, -1.5, -0.5]),
+                edge_generic_step=np.array([np.pi / 4, 0.375, 0.3]), edge_slices=np.zeros((1, 4, 4)),
+                slice_lo=np.zeros((1, 2)), slice_step=np.ones((1, 2)))
+    base.update(kw)
+    return SimpleNamespace(**base)
+
+
+def test_edge_block_clamps_exactly_to_the_plane_table():
+    # any monotone plane profile: where one plane covers the ball the edge must return the plane lookup itself
+    for h in (1.0, 0.25):
+        m = _table_model(h)
+        d2 = np.array([-0.4, 0.2, 0.9]) * h
+        v, g1, g2 = rb.edge(m, [0, 0, 0], np.full(3, -1.2 * h), d2)
+        assert np.allclose(v, 0.5 * (1 - d2 / h)) and np.allclose(g2, -0.5 / h) and np.all(g1 == 0)
+        v, g1, g2 = rb.edge(m, [0, 0, 0], d2, np.full(3, -1.0 * h))
+        assert np.allclose(v, 0.5 * (1 - d2 / h)) and np.allclose(g1, -0.5 / h) and np.all(g2 == 0)
+        v, g1, g2 = rb.edge(m, [0, 0, 0], np.array([1.0, 0.3, 5.0]) * h, np.array([0.0, 1.0, -2.0]) * h)
+        assert np.all(v == 0) and np.all(g1 == 0) and np.all(g2 == 0)
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    return default_tables("poly6", h=0.5)
+
+
+@pytest.mark.parametrize("mesh, fluid", [(meshgen.box(), "outside"), (meshgen.triangle_prism(30.0), "outside"),
+                                         (meshgen.triangle_prism(150.0), "inside"), (meshgen.pyramid(), "outside")])
+def test_plane_and_edge_blocks_of_the_shipped_tables_are_exact_to_their_recorded_error(shipped, mesh, fluid):
+    """S1 and S2 of every scene edge, as the runtime reads them from the shipped generic tables, against
+    the exact integrals; the baker's numpy evaluator of the same coefficients agrees to rounding."""
+    h = float(shipped.h)
+    sc = prepare_mesh(mesh, fluid=fluid, h=h)
+    model = rb.model_of(sc, shipped)
+    d = np.concatenate([RNG.uniform(-1.1, 1.1, 400), [-1.0, 0.0, 1.0]]) * h
+    v, g = rb.plane(model, d)
+    assert np.max(np.abs(v - S1(d, "poly6", h))) <= shipped.entries["plane"].max_error + 1e-15
+    assert np.max(np.abs(g - dS1(d, "poly6", h))) * h <= shipped.entries["plane"].attrs["max_grad_error"] + 1e-12
+    p = shipped.entries["plane"]
+    plane = PlaneLookup(p.values, p.extra["slope"], float(p.grid_lo[0]), float(p.grid_step[0]))
+    bv, _ = plane(d / h)
+    assert np.max(np.abs(v - bv)) < 1e-14
+    e = shipped.entries["edge"]
+    # an edge is active where its line is within h: points of the unit disk of its cross-section
+    ids = RNG.integers(0, len(sc.edge_beta), 600)
+    rad, phi = np.sqrt(RNG.uniform(0, 1, 600)), RNG.uniform(0, 2 * np.pi, 600)
+    d1, d2 = (c * h for c in wedge_distances(sc.edge_beta[ids], rad * np.cos(phi), rad * np.sin(phi)))
+    v, g1, g2 = rb.edge(model, ids, d1, d2)
+    exact = S2(sc.edge_beta[ids], d1, d2, "poly6", h)
+    assert np.max(np.abs(v - exact)) <= e.max_error + 1e-12
+    bv, _, _ = EdgeLookup(GridStack(e.values[None], e.grid_lo[None], e.grid_step[None]), plane)(
+        sc.edge_beta[ids], d1 / h, d2 / h)
+    assert np.max(np.abs(v - np.clip(bv, 0, 1))) < 1e-12
 
 
 def test_orthogonal_octants_agree_with_exact_cones_in_any_orientation():
@@ -132,7 +192,7 @@ def test_orthogonal_octants_agree_with_exact_cones_in_any_orientation():
         for trial in range(3):
             rot = np.eye(3) if trial == 0 else _random_rotation(RNG)
             r, n = rays @ rot.T, normals @ rot.T
-            solid = orthogonal_octants(r, n, sector_angles(r, n))
+            solid = orthogonal_octants(r, n)
             assert solid is not None, name
             # far inside octant s of the normals' frame, |cone| is 0 or 1 exactly
             far = 3.0 * signs @ n
@@ -140,7 +200,7 @@ def test_orthogonal_octants_agree_with_exact_cones_in_any_orientation():
             assert np.array_equal(solid, truth > 0.5), name
     # a non-orthogonal trihedral vertex (a 60 degree prism corner) is not one
     rays, normals = _prism_corner(np.radians(60.0))
-    assert orthogonal_octants(rays, normals, sector_angles(rays, normals)) is None
+    assert orthogonal_octants(rays, normals) is None
 
 
 def _prism_corner(angle):
@@ -163,21 +223,25 @@ def octant_table():
 
 def test_octant_sums_give_every_orthogonal_cone(octant_table):
     e = octant_table
-    lookup = OctantLookup(GridStack(e.values[None], e.grid_lo, e.grid_step))
+    f8 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     for name, (rays, normals) in bake.ORTHOGONAL_CONES.items():
         rot = _random_rotation(RNG)
         r, n = rays @ rot.T, normals @ rot.T
-        solid = orthogonal_octants(r, n, sector_angles(r, n))
-        x = RNG.uniform(-1.4, 1.4, (1500, 3))
-        local = x @ n.T  # signed distances to the three planes
-        v, g = lookup(local, np.tile(solid, (len(x), 1)))
-        truth = cone_solid(x, np.zeros(3), r, n, "poly6", 1.0)
+        solid = orthogonal_octants(r, n)
+        apex = RNG.normal(size=3)
+        m = SimpleNamespace(vertex_rotation=f8(n[None]), vertex_position=f8(apex[None]),
+                            vertex_kind=np.array([OCTANT], np.int8), vertex_octants=solid[None].copy(),
+                            octant=f8(e.values), octant_lo=f8(e.grid_lo), octant_step=f8(e.grid_step),
+                            vertex_shape=np.array([-1]), shape_radius=np.zeros(1), shapes=np.zeros((1, 4, 4, 4)),
+                            shape_lo=np.zeros((1, 3)), shape_step=np.ones((1, 3)), h=1.0)
+        x = apex + RNG.uniform(-1.4, 1.4, (800, 3))
+        v, g = rb.cone(m, np.zeros(len(x), np.int64), x)
+        truth = cone_solid(x, apex, r, n, "poly6", 1.0)
         # at most four octant lookups are summed, each within the table's recorded error
         assert np.max(np.abs(v - truth)) <= 4 * e.max_error, name
-        # gradient: central differences of the exact cone (no table involved)
+        # gradient (world frame): central differences of the exact cone (no table involved)
         eps = 1e-5
-        fd = np.stack([(cone_solid(x[:200] + eps * ax, np.zeros(3), r, n, "poly6", 1.0)
-                        - cone_solid(x[:200] - eps * ax, np.zeros(3), r, n, "poly6", 1.0)) / (2 * eps)
+        fd = np.stack([(cone_solid(x[:200] + eps * ax, apex, r, n, "poly6", 1.0)
+                        - cone_solid(x[:200] - eps * ax, apex, r, n, "poly6", 1.0)) / (2 * eps)
                        for ax in np.eye(3)], axis=1)
-        world = g[:200] @ n  # d/dx of p = n x
-        assert np.max(np.linalg.norm(world - fd, axis=1)) <= 4 * e.attrs["max_grad_error"] + 1e-6, name
+        assert np.max(np.linalg.norm(g[:200] - fd, axis=1)) <= 4 * e.attrs["max_grad_error"] + 1e-6, name

@@ -12,7 +12,7 @@ import pytest
 import meshgen
 from sphprep import SphprepError
 from sphprep.bake import tables as bake
-from sphprep.runtime.lookup import TableBlocks
+from sphprep.runtime.boundary import Boundary
 from sphprep.prep.scene import prepare_mesh
 from sphprep.bake.spline import GridStack
 from sphprep.exact.integrals import S2
@@ -148,18 +148,18 @@ def test_describe_lists_tables_and_errors(tmp_path, box_tables):
 
 def test_kernel_h_and_scene_mismatches_are_detected_when_combined(box_scene, box_tables, generic_small):
     check_compatible(box_scene, box_tables)  # the pair it was baked for
-    TableBlocks(box_scene, box_tables)
+    Boundary(box_scene, box_tables)
     with pytest.raises(SphprepError, match="h = 0.25 but the tables are set for h = 0.5"):
-        TableBlocks(box_scene, generic_small.with_h(0.5))
+        Boundary(box_scene, generic_small.with_h(0.5))
     stand_in = SimpleNamespace(kernel="cubic", h=None, fingerprint=box_scene.fingerprint)
     with pytest.raises(SphprepError, match="kernel 'cubic'"):
         check_compatible(stand_in, box_tables)
     other = prepare_mesh(meshgen.box(hi=(2.0, 1.0, 1.0)), fluid="outside", h=0.25)
     with pytest.raises(SphprepError, match="baked for another scene"):
-        TableBlocks(other, box_tables)
+        Boundary(other, box_tables)
     # a scene without h takes the tables' h
     loose = prepare_mesh(meshgen.box(), fluid="outside")
-    TableBlocks(loose, generic_small.with_h(0.1))
+    Boundary(loose, generic_small.with_h(0.1))
     with pytest.raises(SphprepError, match="baked for another scene"):
         boundary_for(other, box_tables)
 

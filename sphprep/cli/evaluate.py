@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import os
 import time
-import warnings
 from pathlib import Path
 
 import click
@@ -16,6 +15,7 @@ from sphprep.exact import reference
 from sphprep.facade import boundary_for
 from sphprep.h5io import check_writable
 from sphprep.prep.scene import load_scene
+from sphprep.runtime.boundary import path_shares
 from sphprep.tables_file import load_tables
 
 
@@ -93,17 +93,14 @@ def write_result(path: Path, gamma: np.ndarray, gradient: np.ndarray | None, for
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON summary object on stdout.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 def command(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force):
-    """Evaluate gamma (fluid fraction of each particle's kernel support) with Algorithm 1."""
+    """Evaluate gamma (fluid fraction of each particle's kernel support): Algorithm 1 on the tables,
+    or the exact per-triangle integral where the tables cannot serve a particle."""
     if output:
         check_writable(output, force)
     scene = load_scene(scene_file)
     tables = load_tables(tables_file) if tables_file else None
     x = read_particles(particles, dataset)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        boundary = boundary_for(scene, tables, h=h, kernel=kernel)
-    for w in caught:
-        click.echo(f"sphprep: warning: {w.message}", err=True)
+    boundary = boundary_for(scene, tables, h=h, kernel=kernel)
     t0 = time.perf_counter()
     result = boundary.evaluate(x, gradient=gradient, diagnostics=True)
     seconds = time.perf_counter() - t0
@@ -114,11 +111,12 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
         "gamma_max": float(result.gamma.max()) if len(x) else None,
         "near_boundary": int(np.count_nonzero(diag["planes"] > 0)),
         "inside_solid": int(np.count_nonzero(diag["inside"])),
-        "clamped": int(np.count_nonzero(diag["clamped"])),
+        "paths": path_shares(diag["path"]),
         "seconds": seconds,
         "h": boundary.h,
         "kernel": boundary.kernel,
-        "vertices_without_residual": boundary.uncovered_vertices,
+        "vertices_without_table": boundary.vertices_without_table,
+        "facets_exact": boundary.facets_exact,
     }
     if compare:
         t1 = time.perf_counter()
@@ -137,6 +135,9 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
                f"gamma in [{summary['gamma_min']:.6g}, {summary['gamma_max']:.6g}], "
                f"{summary['near_boundary']} near a boundary, {summary['inside_solid']} inside the solid, "
                f"{seconds:.3f} s ({len(x) / max(seconds, 1e-12):.3g} particles/s)")
+    click.echo("paths: " + ", ".join(f"{name} {100 * share:.1f}%" for name, share in summary["paths"].items())
+               + f" ({summary['vertices_without_table']} vertices without a table, "
+               f"{summary['facets_exact']} non-planar facets)")
     if compare:
         click.echo(f"error against the exact reference: max {summary['max_error']:.3g}, "
                    f"p99 {summary['p99_error']:.3g}, RMS {summary['rms_error']:.3g} "

@@ -322,17 +322,18 @@ def S2_and_grad(beta, d1, d2, kernel: str | Kernel = "poly6", h: float = 1.0):
 
 # the vertex cone: cone_solid and cone_solid_grad (sphprep.exact.cone) are re-exported here
 # ---------------------------------------------------------------------------------------
-# the Blocks protocol, exactly
+# the three blocks bound to one scene, exactly
 # ---------------------------------------------------------------------------------------
 class ExactBlocks:
-    """The Blocks protocol (``sphprep.runtime.evaluator.Blocks``) from exact integrals (the "alg1-exact" method).
+    """S1, S2 of the scene's edges and the scene's vertex cones, exactly (what the tables store).
 
+    Tests and benchmarks compare the baked tables, as the runtime reads them, with these.
     ``scene`` needs the Scene attributes edge_beta, vertex_offsets, vertex_facets,
     vertex_edges, vertex_index, vertex_position, edge_points, edge_vertices and
     facet_normal.  ``vertex_support`` (S,) gives, per shared vertex, a radius beyond
     which its residual C_v is taken to vanish (default 2 h for every vertex, which
-    covers the shapes measured in docs/method.md §3); the evaluator treats a vertex with
-    support 0 as having no residual and omits its term.
+    covers the shapes measured in docs/method.md §3); support 0 marks a vertex as having
+    no residual (``vertex_problems`` says why for cones that cannot be integrated).
     """
 
     def __init__(self, scene, kernel: str | Kernel = "poly6", h: float = 1.0, vertex_support=None):
@@ -395,7 +396,7 @@ class ExactBlocks:
                 raise SphprepError(f"vertex id {vid} is out of range [0, {offsets.size - 1})")
             apex = np.asarray(sc.vertex_position, dtype=np.float64)[vid]
             if self._rays is None:
-                # the same cone geometry the evaluator and the baker use (stored in scene files)
+                # the same cone geometry the runtime and the baker use (stored in scene files)
                 rays = getattr(sc, "vertex_rays", None)
                 self._rays = vertex_rays(sc) if rays is None else np.asarray(rays, dtype=np.float64).reshape(-1, 3)
             ring = slice(int(offsets[vid]), int(offsets[vid + 1]))
@@ -417,42 +418,4 @@ class ExactBlocks:
             apex, rays, normals = self.vertex_cone(int(vid))
             value[sel] = cone_solid(pts[sel], apex, rays, normals, self._kern, self.h)
             grad[sel] = cone_solid_grad(pts[sel], apex, rays, normals, self._kern, self.h)
-        return value, grad
-
-
-class ExactConesFor:
-    """Blocks that take plane and edge terms from ``base`` (e.g. generic tables) and, for the shared
-    vertices ``base`` has no residual for, the vertex cone from the exact integral.
-
-    Generic tables cover only orthogonal corners and saddles; without this, gamma near any other
-    vertex is off by up to ~0.5 and jumps. The exact cone is slow (a few triangle integrals per
-    particle and vertex) but only particles within ``radius`` (default 1.5h) of such a vertex pay.
-    """
-
-    def __init__(self, base, scene, radius: float | None = None):
-        self.base = base
-        self.kernel = base.kernel
-        self.h = float(base.h)
-        self.plane = base.plane
-        self.edge = base.edge
-        support = np.asarray(base.vertex_support, dtype=np.float64).copy()
-        missing = support <= 0
-        # measured residual supports reach 1.43 h (pyramid apex, L-saddle); farther out a cone no
-        # longer stands for the scene around its vertex, so its residual must not be applied there
-        r = 1.5 * self.h if radius is None else float(radius)
-        self._exact = ExactBlocks(scene, self.kernel, self.h, vertex_support=np.where(missing, r, 0.0))
-        self.exact_vertices = missing & (self._exact.vertex_support > 0)
-        support[self.exact_vertices] = self._exact.vertex_support[self.exact_vertices]
-        self.vertex_support = support
-        self.vertex_problems = self._exact.vertex_problems
-
-    def cone(self, vertex_ids, points):
-        ids = np.asarray(vertex_ids, dtype=np.int64).reshape(-1)
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        value = np.zeros(ids.size)
-        grad = np.zeros((ids.size, 3))
-        exact = self.exact_vertices[ids]
-        for sel, blocks in ((~exact, self.base), (exact, self._exact)):
-            if sel.any():
-                value[sel], grad[sel] = blocks.cone(ids[sel], pts[sel])
         return value, grad

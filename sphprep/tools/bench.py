@@ -30,7 +30,7 @@ import numpy as np
 from sphprep.errors import SphprepError
 from sphprep.exact.reference import Reference
 from sphprep.tools.scenes import prepare
-from sphprep.tools.peers import (Akinci, Alg1Exact, BoundaryParticles, ExactReference, GridMap, Method, PlanesOnly,
+from sphprep.tools.peers import (Akinci, BoundaryParticles, ExactReference, GridMap, Method, PlanesOnly,
                     SphprepTables, surface_query)
 
 #: The keys every result row has (results.json / results.csv), in column order.
@@ -160,7 +160,6 @@ def default_methods(quick: bool = False, shared: dict | None = None, heavy: bool
     for res in ([None] if quick else [None, 16]):
         label = f"{'res=' + str(res) if res else 'shipped'} cubic"
         methods.append(SphprepTables("generic", resolution=res, setting=label, shared=shared))
-    methods.append(Alg1Exact())
     methods.append(ExactReference())
     methods.append(PlanesOnly())
     fine = () if (quick or heavy) else (0.125,)
@@ -343,7 +342,7 @@ def markdown_table(rows: list[dict]) -> str:
 #: Errors below this are drawn at this value on the log axis (the exact reference's error is 0).
 PLOT_ERROR_FLOOR = 1e-16
 MARKERS = {"sphprep-scene": ("o", "tab:blue"), "sphprep-generic": ("s", "tab:cyan"),
-           "alg1-exact": ("D", "tab:purple"), "exact-reference": ("*", "black"),
+           "exact-reference": ("*", "black"),
            "planes-only": ("v", "tab:gray"), "boundary-particles": ("^", "tab:red"),
            "akinci": ("<", "tab:orange"), "grid-map": ("P", "tab:green")}
 

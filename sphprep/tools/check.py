@@ -2,7 +2,7 @@
 
 This module owns the suite's case geometry (built here in code, in units of the support radius
 h), the particle sets and fine paths through each case's critical points, the pass criteria, and
-the report rows. Every case is evaluated through the public evaluator (:class:`sphprep.Boundary`)
+the report rows. Every case is evaluated through the public runtime (:class:`sphprep.Boundary`)
 with tables baked for the case's scene and with the shipped generic tables, and compared with the
 exact per-triangle reference (:mod:`sphprep.exact.reference`).
 
@@ -11,15 +11,15 @@ largest recorded gradient error, both in units of h; R = a rounding allowance fo
 coordinates far from the origin, 16 eps max|x| / h):
 
 - *finite*: gamma and its gradient finite at every particle, path point and finite-difference
-  point; *range*: gamma in [0, 1] (the evaluator clamps; clamped particles are counted);
+  point; *range*: gamma in [0, 1] (the runtime clamps);
 - *accuracy* (exact cases): max |gamma - gamma_ref| <= ERROR_FACTOR * E + R;
 - *continuity*: along paths sampled every PATH_STEP h, every step's change of gamma exceeds the
   reference's own change over the same step by at most 2 E + R (exact cases); the largest such
   excess is the row's ``max_jump`` (the continuity figure). For cases labelled
-  "approximate by design" (outside the model, docs/method.md §5, or outside what generic tables carry)
+  "approximate by design" (outside the model, docs/method.md §8)
   the error e = gamma - gamma_ref must not jump: |delta e| over a step <= 2 max(|delta e| over
   the neighbouring steps) + 2 E + R, and the accuracy is reported, not gated;
-- *gradient*: the evaluator's gradient matches central finite differences of its own gamma
+- *gradient*: the runtime's gradient matches central finite differences of its own gamma
   (step FD_STEP h) to (2 G + FD_FLOOR) / h + (E + R) / (FD_STEP h): the interpolants are C1, so
   only a side switch between x - FD_STEP h and x + FD_STEP h (a particle on the surface) can add a
   value mismatch, of at most about 2 E, to the difference quotient.
@@ -33,7 +33,6 @@ import json
 import math
 import time
 import traceback
-import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -49,6 +48,7 @@ from sphprep.exact.reference import Reference
 from sphprep.facade import boundary_for, default_tables
 from sphprep.geometry import wedge_distances
 from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime.boundary import path_shares
 from sphprep.tools.scenes import box, l_prism
 
 #: accuracy gate: measured error <= ERROR_FACTOR x the tables' recorded max error (+ rounding)
@@ -679,20 +679,12 @@ def _table_errors(tables) -> tuple[float, float]:
     return max(E), (max(G) if G else 0.0)
 
 
+def _fmt_shares(shares: dict) -> str:
+    return " ".join(f"{name} {100 * v:.0f}%" for name, v in shares.items()) or "?"
+
+
 def _fmt_point(p) -> str:
     return "(" + ", ".join(f"{v:.9g}" for v in p) + ")"
-
-
-def _missing_residuals(scene, blocks, points, h) -> int:
-    """Shared vertices within (h + their residual reach) of some particle that the provider has no
-    residual for (vertex_support 0): these make the evaluator inexact and discontinuous there."""
-    V = np.asarray(scene.vertex_position, float).reshape(-1, 3)
-    sup = np.asarray(blocks.vertex_support, float)
-    miss = np.flatnonzero(sup <= 0)
-    if len(miss) == 0 or len(points) == 0:
-        return 0
-    d, _ = cKDTree(points).query(V[miss], k=1)
-    return int(np.count_nonzero(d < 2.0 * h))
 
 
 class SuiteRunner:
@@ -748,11 +740,7 @@ class SuiteRunner:
     def _run(self, case: Case, scope: str, scene, ref) -> Row:
         h = case.h
         tables = self._tables(scope, scene, h)
-        with warnings.catch_warnings():
-            # the evaluator warns about vertices the generic tables carry no residual for; the row's
-            # note says the same (and the row is labelled approximate there)
-            warnings.simplefilter("ignore", UserWarning)
-            boundary = (self.make_boundary or boundary_for)(scene, tables)
+        boundary = (self.make_boundary or boundary_for)(scene, tables)
         E, G = _table_errors(tables)
         X = np.asarray(case.points, float)
         if case.extra_points is not None:
@@ -761,25 +749,21 @@ class SuiteRunner:
         allpts = np.vstack([X] + paths)
         R = 16 * _EPS * float(np.max(np.abs(allpts))) / h  # rounding of world coordinates, units of 1
         approx = case.approximate
-        missing = _missing_residuals(scene, boundary.blocks, allpts, h)
-        if missing and not approx:
-            approx = (f"approximate by design: these {scope} tables carry no vertex residual for {missing} "
-                      "non-orthogonal vertex(es) here (docs/method.md §3; bake scene tables)")
         failures = []
 
         # particles: value, gradient, range, accuracy
         Xin = X.astype(case.dtype)
-        Xe = Xin.astype(np.float64)  # the exact positions the evaluator sees
+        Xe = Xin.astype(np.float64)  # the exact positions the runtime sees
         res = boundary.evaluate(Xin, gradient=True)
         g, grad = np.asarray(res.gamma, float), np.asarray(res.gradient, float)
         if case.dtype != np.float64:
             g64 = boundary.gamma(Xe)
             if not np.array_equal(g64, g):
                 failures.append(f"float32 input differs from float64 by {np.max(np.abs(g64 - g)):.2e}")
-        clamped = 0
+        shares = {}
         try:
             diag = boundary.evaluate(Xe, gradient=False, diagnostics=True).diagnostics
-            clamped = int(np.count_nonzero(diag["clamped"]))
+            shares = path_shares(diag["path"])
         except Exception as exc:
             failures.append(f"diagnostics crashed ({exc.__class__.__name__}: {exc})")
         gr, ggr = ref.evaluate(Xe)
@@ -798,7 +782,7 @@ class SuiteRunner:
                             f"(gamma {g[worst]:.9g}, exact {gr[worst]:.9g})")
         grad_ref_err = float(np.max(np.linalg.norm(np.where(finite[:, None], grad, 0) - ggr, axis=1))) * h
 
-        # finite differences of the evaluator's own gamma
+        # finite differences of the runtime's own gamma
         dl = FD_STEP * h
         offs = np.vstack([np.eye(3), -np.eye(3)]) * dl
         gfd = boundary.gamma((Xe[None, :, :] + offs[:, None, :]).reshape(-1, 3)).reshape(6, -1)
@@ -852,7 +836,7 @@ class SuiteRunner:
         crit = "step change over the exact one" if not approx else "error jump over twice its neighbours'"
         stats = (f"{crit} {max_excess:.1e} (limit {tol_jump:.1e}; largest step change {raw_step:.1e}); "
                  f"grad-FD {fd_err[wfd] * h:.1e}/h (limit {tol_fd * h:.1e}); grad err {grad_ref_err:.1e}/h; "
-                 f"clamped {clamped}; {len(Xe)} particles, {sum(len(p) for p in paths)} path points")
+                 f"paths {_fmt_shares(shares)}; {len(Xe)} particles, {sum(len(p) for p in paths)} path points")
         if passed:
             note = f"{case.what}. {kind}; {stats}; worst at {_fmt_point(Xe[worst])}"
         else:
@@ -860,7 +844,7 @@ class SuiteRunner:
         detail = {"scope": scope, "table_error": E, "table_grad_error": G, "tol_error": tol_err,
                   "tol_jump": tol_jump, "tol_fd": tol_fd * h, "max_fd_error": float(fd_err[wfd] * h),
                   "grad_error": grad_ref_err, "worst_point": Xe[worst].tolist(), "approximate": approx,
-                  "clamped": clamped, "n_points": int(len(Xe)), "failures": failures,
+                  "paths": shares, "n_points": int(len(Xe)), "failures": failures,
                   "warnings": list(getattr(scene, "warnings", []))}
         return Row(f"{case.name} [{scope}]", passed, max_error, max_jump, gmin, gmax, note, detail)
 

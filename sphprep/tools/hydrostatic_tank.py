@@ -41,9 +41,9 @@ What it does, as an external solver would use sphprep:
   undamped, and the reported speeds of that half and the final densities show what the boundary
   terms hold. Penetration counts every particle that left the fluid domain at any step.
 
-"Planes only" is the same solver with a Blocks provider that keeps the plane table and drops
-every edge and vertex term (``PlanesOnlyBlocks``): gamma' = sum over active facets of S1(d_p), the
-wall weight of Harada et al. (2007). It is passed to ``Boundary(scene, blocks)`` (sphprep.runtime.evaluator).
+"Planes only" is the same solver with a boundary that keeps the plane terms and drops every edge
+and vertex term (:class:`PlanesOnlyBoundary`, the bench's ``planes-only`` peer with its gradient):
+gamma' = sum over active facets of S1(d_p), the wall weight of Harada et al. (2007).
 
 Reported per run and method: max and RMS of (rho - rho_hyd(z)) / rho0 for particles near walls,
 edges and corners (and inside, for scale) below the free-surface layer, with
@@ -66,7 +66,10 @@ from sphprep.bake import bake_tables
 from sphprep.errors import SphprepError
 from sphprep.facade import boundary_for, default_tables
 from sphprep.prep.scene import prepare_mesh
-from sphprep.runtime.evaluator import Boundary
+from sphprep.geometry import point_segment_distance
+from sphprep.runtime.algorithm import FAR
+from sphprep.runtime.boundary import Result
+from sphprep.tools.peers import PlanesOnly
 
 KERNEL = "cubic"
 RHO0 = 1000.0
@@ -207,33 +210,29 @@ def lattice_mass(dx, h):
 # the planes-only comparison
 # ---------------------------------------------------------------------------------------------
 
-class PlanesOnlyBlocks:
-    """A Blocks provider (docs/architecture.md) that keeps a provider's plane table and drops every
-    edge and vertex term, so that ``Boundary`` returns gamma' = sum of S1(d_p) over active facets.
+class PlanesOnlyBoundary:
+    """gamma' = sum of S1(d_p) over the facets within h (exact S1), and its gradient, with the part
+    of ``Boundary``'s interface the solver uses (``evaluate``, ``gamma``, ``gamma_solid``).
 
-    Returning 0 for concave edges removes their -S2. Convex edges also discount each of their two
-    facets' S1 once ((1 - b_p) S1, docs/method.md §4); returning S1(d1) + S1(d2) for them gives that back.
-    No vertex has a residual (vertex_support 0). (Evaluated from inside the solid, where the
-    evaluator swaps edge types, this is not meaningful; penetrated particles are counted apart.)
-    """
+    Next to a convex edge this counts both facets' slabs, S1(d1) + S1(d2), where the solid is
+    only their wedge; at a concave edge it counts their union twice over the overlap."""
 
-    def __init__(self, blocks, scene):
-        self.kernel, self.h = blocks.kernel, blocks.h
-        self._plane = blocks.plane
-        self._convex = np.asarray(scene.edge_convex, bool)
-        self.vertex_support = np.zeros(len(np.asarray(scene.vertex_position).reshape(-1, 3)))
+    def __init__(self, scene, h, kernel=KERNEL):
+        self.h, self.kernel = float(h), kernel
+        self._peer = PlanesOnly()
+        self._peer.setup(scene, h, kernel)
 
-    def plane(self, d):
-        return self._plane(d)
+    def evaluate(self, points, gradient=True, diagnostics=False):
+        if diagnostics:
+            raise SphprepError("the planes-only boundary has no diagnostics; classify with sphprep's Boundary")
+        gamma, grad = self._peer.gamma_and_gradient(points)
+        return Result(gamma, grad if gradient else None, None)
 
-    def edge(self, edge_ids, d1, d2):
-        v1, g1 = self._plane(d1)
-        v2, g2 = self._plane(d2)
-        convex = self._convex[np.asarray(edge_ids, np.intp)]
-        return np.where(convex, v1 + v2, 0.0), np.where(convex, g1, 0.0), np.where(convex, g2, 0.0)
+    def gamma(self, points):
+        return self._peer.gamma(points)
 
-    def cone(self, vertex_ids, points):
-        raise RuntimeError("planes-only blocks have no vertex terms")
+    def gamma_solid(self, points):
+        return 1.0 - self.gamma(points)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -279,10 +278,20 @@ CLASSES = ("wall", "edge", "corner", "interior")
 
 
 def classify(boundary, x) -> np.ndarray:
-    """0 wall (one facet within h), 1 edge (a shared edge within h), 2 corner (a vertex residual
-    reaches it), 3 interior, from the evaluator's diagnostics."""
-    d = boundary.diagnostics(x)
-    return np.where(d["vertices"] > 0, 2, np.where(d["edges"] > 0, 1, np.where(d["planes"] > 0, 0, 3)))
+    """0 wall (a facet within h), 1 edge (a shared edge within h), 2 corner (a shared vertex within
+    h), 3 interior. Geometric, so that the class does not depend on which path the runtime took;
+    ``boundary`` is a sphprep Boundary (its scene and h; the diagnostics say whether a facet is near)."""
+    scene, h = boundary.scene, boundary.h
+    x = np.asarray(x, float)
+    near = boundary.diagnostics(x)["path"] != FAR
+    seg = np.asarray(scene.edge_points, float).reshape(-1, 2, 3)
+    on_edge = np.zeros(len(x), bool)
+    for a, b in seg:
+        on_edge |= point_segment_distance(x, np.broadcast_to(a, x.shape), np.broadcast_to(b, x.shape)) < h
+    at_vertex = np.zeros(len(x), bool)
+    for v in np.asarray(scene.vertex_position, float).reshape(-1, 3):
+        at_vertex |= np.linalg.norm(x - v, axis=1) < h
+    return np.where(at_vertex, 2, np.where(on_edge, 1, np.where(near, 0, 3)))
 
 
 def hydrostatic_density(z, fill_height, B):
@@ -414,7 +423,7 @@ def run_setup(setup: Setup, t_end=0.25, steps=None, tables="generic", echo=print
     scene = make_scene(setup)
     tab, scope = make_tables(scene, setup.h, tables)
     exact = boundary_for(scene, tab)
-    planes = Boundary(scene, PlanesOnlyBlocks(exact.blocks, scene))
+    planes = PlanesOnlyBoundary(scene, setup.h)
     out = []
     for method, b in ((f"sphprep ({scope} tables)", exact), ("planes only", planes)):
         r = simulate(setup, b, method, t_end=t_end, steps=steps, classify_with=exact, echo=echo)

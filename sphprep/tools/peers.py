@@ -3,10 +3,8 @@
 Every method answers the same question, gamma(x) = the fluid fraction of the kernel support
 of a particle at x (docs/method.md §1), for the same particles:
 
-- ``sphprep-scene`` / ``sphprep-generic``: the sphprep evaluator (Algorithm 1) over scene-baked
-  or generic tables (:class:`SphprepTables`);
-- ``alg1-exact``: the same evaluator over the exact blocks (:class:`Alg1Exact`), which separates
-  the model's own error from the tables' interpolation error;
+- ``sphprep-scene`` / ``sphprep-generic``: the sphprep runtime (Algorithm 1 over scene-baked or
+  generic tables, the exact path where the tables cannot serve a particle) (:class:`SphprepTables`);
 - ``exact-reference``: the exact per-triangle reference (:class:`ExactReference`), the truth;
 - ``planes-only``: the sum of per-plane S1 terms with no edge or vertex terms, the wall-weight
   approach of Harada et al. 2007 (:class:`PlanesOnly`);
@@ -19,9 +17,8 @@ of a particle at x (docs/method.md §1), for the same particles:
   SPlisHSPlasH volume maps) (:class:`GridMap`).
 
 Also owned here: :class:`SurfaceQuery`, the unsigned distance to the surface (within h) and the
-solid indicator (angle-weighted pseudo-normals near the surface, Baerentzen & Aanaes 2005; the
-index's flood-filled node grid far from it), used to build the particle-based peers and grids
-and by the bench to sample particles.
+solid indicator (the nearest surface point's angle-weighted pseudo-normal, Baerentzen & Aanaes
+2005), used to build the particle-based peers and grids and by the bench to sample particles.
 
 ``memory_bytes`` counts the per-object data a method precomputes and holds at run time (tables,
 grid values, boundary particles and their volumes), not the mesh or a neighbour-search index,
@@ -36,17 +33,16 @@ from scipy.spatial import cKDTree
 
 from sphprep.bake import bake_tables
 from sphprep.errors import SphprepError
-from sphprep.exact.integrals import S1, ExactBlocks
+from sphprep.exact.integrals import S1, dS1
 from sphprep.exact.kernels import get as get_kernel
 from sphprep.exact.reference import Reference
 from sphprep.facade import boundary_for, default_tables
-from sphprep.geometry import angle_weighted_normals, directed_edge_twins, edge_pseudonormals, face_unit_normals
-from sphprep.runtime.evaluator import Boundary
-from sphprep.runtime.index import CellGrid, closest_point_region, triangle_distance
+from sphprep.geometry import triangle_distance
+from sphprep.runtime.bvh import TriangleIndex
 from sphprep.scene_file import is_container
 
 #: The method ids of the bench, in report order.
-METHOD_IDS = ("sphprep-scene", "sphprep-generic", "alg1-exact", "exact-reference", "planes-only",
+METHOD_IDS = ("sphprep-scene", "sphprep-generic", "exact-reference", "planes-only",
               "boundary-particles", "akinci", "grid-map")
 
 #: Query chunks are sized so that about this many (point, item) pairs are formed at once.
@@ -78,30 +74,35 @@ def _fraction_label(h: float, spacing: float) -> str:
 class SurfaceQuery:
     """Distance to a closed oriented mesh (within ``h``) and its solid indicator, for many points.
 
-    ``vertices``/``faces``: normals into the fluid (out of the solid); ``outside_solid``: True for
-    a container (the unbounded region is solid).  Points within h of the surface get their side
-    from the angle-weighted pseudo-normal at their nearest point; the others from the index's
-    flood-filled node labels (exact for a ball that touches no surface).
+    ``vertices``/``faces``: normals into the fluid (out of the solid), so the side test needs no
+    flag for containers. Distances: every (point, triangle) pair whose triangle's bounding sphere
+    reaches within h of the point (a k-d tree over the points), then the exact point-triangle
+    distance (:func:`sphprep.geometry.triangle_distance`). Side: the exact nearest surface point
+    and its angle-weighted pseudo-normal, from the runtime's compiled BVH
+    (:class:`sphprep.runtime.bvh.TriangleIndex`), for every point near or far.
     """
 
-    def __init__(self, vertices, faces, h: float, outside_solid: bool = False):
+    def __init__(self, vertices, faces, h: float):
         V = np.asarray(vertices, float)
         F = np.asarray(faces, np.int64)
         self.h = float(h)
         self.tri = tri = V[F]
-        self.face_normal = face_unit_normals(V, F)
-        # edge and angle-weighted vertex pseudo-normals (the same ones the scene file stores)
-        twin, _ = directed_edge_twins(F, len(V))
-        self.edge_pn = edge_pseudonormals(self.face_normal, twin)
-        self.vertex_pn = angle_weighted_normals(V, F, self.face_normal)
         self.faces = F
-        grid = CellGrid(V.min(axis=0), V.max(axis=0), 0.5 * self.h, pad=2.0 * self.h)
-        grid.register("triangles", tri.min(axis=1), tri.max(axis=1),
-                      lambda p, i: triangle_distance(p, tri[i, 0], tri[i, 1], tri[i, 2]), self.h)
-        grid.build_far_indicator(tri, self.h, 1 if outside_solid else 0)
-        self.grid = grid
-        counts = np.diff(grid.lists["triangles"][0])
-        self._pairs_per_point = max(1.0, float(counts[counts > 0].mean()) if np.any(counts > 0) else 1.0)
+        self.centre = tri.mean(axis=1)
+        self.radius = np.linalg.norm(tri - self.centre[:, None, :], axis=2).max(axis=1)
+        self.index = TriangleIndex(V, F)
+        self._pairs_per_point = self._candidates_per_point()
+
+    def _candidates_per_point(self) -> float:
+        """Mean number of candidate triangles at up to 200 triangle centres (points on the surface,
+        the most crowded): sizes the query chunks."""
+        if len(self.tri) == 0:
+            return 1.0
+        sample = self.centre[:: max(1, len(self.tri) // 200)]
+        near = cKDTree(self.centre).query_ball_point(sample, self.h + float(self.radius.max()))
+        counts = [np.count_nonzero(np.linalg.norm(self.centre[j] - c, axis=1) < self.h + self.radius[j])
+                  for c, j in zip(sample, near)]
+        return max(1.0, float(np.mean(counts)))
 
     def _chunks(self, n):
         step = int(max(1024, PAIR_BUDGET // self._pairs_per_point))
@@ -112,11 +113,17 @@ class SurfaceQuery:
         x = _points(points)
         rows, tris, dists = [], [], []
         for sl in self._chunks(len(x)):
-            row, t = self.grid.candidates("triangles", self.grid.cell_of(x[sl]))
-            if len(row) == 0:
+            xs = x[sl]
+            if len(xs) == 0 or len(self.tri) == 0:
                 continue
+            hits = cKDTree(xs).query_ball_point(self.centre, self.radius + self.h)
+            counts = np.fromiter((len(hh) for hh in hits), np.int64, len(hits))
+            if counts.sum() == 0:
+                continue
+            row = np.concatenate([np.asarray(hh, np.int64) for hh in hits if hh])
+            t = np.repeat(np.arange(len(self.tri)), counts)
             tri = self.tri[t]
-            dist = triangle_distance(x[sl][row], tri[:, 0], tri[:, 1], tri[:, 2])
+            dist = triangle_distance(xs[row], tri[:, 0], tri[:, 1], tri[:, 2])
             keep = dist < self.h
             rows.append(row[keep] + sl.start)
             tris.append(t[keep])
@@ -125,39 +132,24 @@ class SurfaceQuery:
             return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         return np.concatenate(rows), np.concatenate(tris), np.concatenate(dists)
 
+    def solid(self, points) -> np.ndarray:
+        """The solid indicator (bool; points exactly on the surface count as fluid)."""
+        x = _points(points)
+        return self.index.solid(x) if len(x) else np.zeros(0, bool)
+
     def query(self, points) -> tuple[np.ndarray, np.ndarray]:
         """(distance, solid): distance to the surface (inf where it is h or more) and the solid
         indicator (bool; points exactly on the surface count as fluid)."""
         x = _points(points)
-        n = len(x)
-        dist = np.full(n, np.inf)
-        solid = np.zeros(n, bool)
-        for sl in self._chunks(n):
-            xs = x[sl]
-            row, t = self.grid.candidates("triangles", self.grid.cell_of(xs))
-            if len(row):
-                tri = self.tri[t]
-                q, code, k = closest_point_region(xs[row], tri[:, 0], tri[:, 1], tri[:, 2])
-                d = np.linalg.norm(xs[row] - q, axis=1)
-                order = np.lexsort((d, row))
-                first = order[np.r_[True, row[order][1:] != row[order][:-1]]]
-                r, tf, cf, kf, df = row[first], t[first], code[first], k[first].astype(np.int64), d[first]
-                near = df < self.h
-                r, tf, cf, kf, df = r[near], tf[near], cf[near], kf[near], df[near]
-                pn = np.where((cf == 0)[:, None], self.face_normal[tf],
-                              np.where((cf == 1)[:, None], self.edge_pn[tf, kf], self.vertex_pn[self.faces[tf, kf]]))
-                side = _dot(xs[r] - q[first][near], pn)
-                dist[sl.start + r] = df
-                solid[sl.start + r] = side < 0
-        far = ~np.isfinite(dist)
-        if far.any():
-            solid[far] = self.grid.far_indicator(x[far]).astype(bool)
-        return dist, solid
+        dist = np.full(len(x), np.inf)
+        row, _, d = self.near_pairs(x)
+        np.minimum.at(dist, row, d)
+        return dist, self.solid(x)
 
 
 def surface_query(scene, h: float) -> SurfaceQuery:
     """A :class:`SurfaceQuery` for a prepared Scene (container when its signed volume is negative)."""
-    return SurfaceQuery(scene.vertices, scene.faces, h, outside_solid=is_container(scene.signed_volume))
+    return SurfaceQuery(scene.vertices, scene.faces, h)
 
 
 # ------------------------------------------------------------------------------------------
@@ -254,44 +246,40 @@ class SphprepTables(Method):
         return int(self.tables.total_bytes)
 
 
-class Alg1Exact(Method):
-    """Algorithm 1 over the exact blocks (``integrals.ExactBlocks``): the model without table error."""
-
-    method = "alg1-exact"
-
-    def setup(self, scene, h, kernel):
-        self.boundary = Boundary(scene, ExactBlocks(scene, kernel, h))
-
-    def gamma(self, points):
-        return self.boundary.gamma(_points(points))
-
-
 class PlanesOnly(Method):
     """gamma' = sum of S1(d_p) over the active facets (facet polygon closer than h), clipped to [0, 1];
-    no edge or vertex terms (Harada et al. 2007 wall weights, plane lookup tables)."""
+    no edge or vertex terms (Harada et al. 2007 wall weights, plane lookup tables). A point that no
+    facet reaches takes the solid indicator."""
 
     method = "planes-only"
 
     def setup(self, scene, h, kernel):
-        self._S1 = S1
         self.h, self.kernel = float(h), kernel
         self.query = surface_query(scene, h)
         self.face_facet = np.asarray(scene.face_facet, np.int64)
         self.facet_normal = np.asarray(scene.facet_normal, float)
         self.facet_offset = np.asarray(scene.facet_offset, float)
 
-    def gamma(self, points):
+    def gamma_and_gradient(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """(gamma (N,), d gamma / d x (N, 3)); the gradient is 0 where the sum is clipped."""
         x = _points(points)
         n, P = len(x), len(self.facet_normal)
         row, tri, _ = self.query.near_pairs(x)
         pair = np.unique(row * P + self.face_facet[tri])  # one term per (particle, active facet)
         r, f = pair // P, pair % P
         d = _dot(x[r], self.facet_normal[f]) - self.facet_offset[f]
-        solid = np.bincount(r, self._S1(d, self.kernel, self.h), minlength=n)
+        solid = np.bincount(r, S1(d, self.kernel, self.h), minlength=n)
+        slope = dS1(d, self.kernel, self.h)[:, None] * self.facet_normal[f]
+        grad = -np.stack([np.bincount(r, slope[:, k], minlength=n) for k in range(3)], axis=1)
         none = np.bincount(r, minlength=n) == 0
         if none.any():  # no active facet: the ball touches no surface
-            solid[none] = self.query.grid.far_indicator(x[none])
-        return 1.0 - np.clip(solid, 0.0, 1.0)
+            solid[none] = self.query.solid(x[none])
+        clipped = (solid < 0.0) | (solid > 1.0)
+        grad[clipped] = 0.0
+        return 1.0 - np.clip(solid, 0.0, 1.0), grad
+
+    def gamma(self, points):
+        return self.gamma_and_gradient(points)[0]
 
 
 def _kernel_sum(queries, sources, weights, kernel, h):
