@@ -310,11 +310,32 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
                               vertex_pseudonormal, faces)
 
+            # vertices whose residual reaches x; one without a table sends x to the exact path
+            nv = 0
+            exact = False
+            nf = 0
+            ne = 0
+            if True:
+                n_vc = ball_items(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
+                                  vtx_item_hi, vtx_order, x0, x1, x2, 1e-9 * h, verts, stack)
+                if n_vc > verts.shape[0]:
+                    exact = True
+                else:
+                    for i in range(n_vc):
+                        s = verts[i]
+                        dx = x0 - vertex_position[s, 0]
+                        dy = x1 - vertex_position[s, 1]
+                        dz = x2 - vertex_position[s, 2]
+                        if dx * dx + dy * dy + dz * dz >= vertex_reach[s] ** 2:
+                            continue
+                        if vertex_kind[s] == NO_TABLE:
+                            exact = True
+                            break
+                        vsel[nv] = s
+                        nv += 1
             # active facets, each with its nearest triangle distance
             cap = fac.shape[0]
-            nf = 0
-            exact = False
-            for i in range(n_kept):
+            for i in range(n_kept if not exact else 0):
                 p = face_facet[kept[i]]
                 d2 = kept_d2[i]
                 found = -1
@@ -410,26 +431,6 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                             exact = True
                             break
 
-            # vertices whose residual reaches x; one without a table sends x to the exact path
-            nv = 0
-            if not exact:
-                n_vc = ball_items(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
-                                  vtx_item_hi, vtx_order, x0, x1, x2, 1e-9 * h, verts, stack)
-                if n_vc > verts.shape[0]:
-                    exact = True
-                else:
-                    for i in range(n_vc):
-                        s = verts[i]
-                        dx = x0 - vertex_position[s, 0]
-                        dy = x1 - vertex_position[s, 1]
-                        dz = x2 - vertex_position[s, 2]
-                        if dx * dx + dy * dy + dz * dz >= vertex_reach[s] ** 2:
-                            continue
-                        if vertex_kind[s] == NO_TABLE:
-                            exact = True
-                            break
-                        vsel[nv] = s
-                        nv += 1
             if not exact and exact_cost > 0.0:
                 # per-triangle integration beats many vertex terms (curved meshes with scene tables);
                 # costs in units of ~10 ns, measured: a plane lookup 2, an edge 4, a vertex term
