@@ -84,6 +84,22 @@ def test_json_summary_and_reference_error(scene_file, tmp_path):
     near = (np.minimum(x, 1 - x).min(axis=1) < H).sum()
     assert s["near_boundary"] == near
     assert s["inside_solid"] == 0
+    # the share of particles on each path, from the diagnostics
+    d = boundary_for(sc).diagnostics(x)
+    assert s["paths"] == pytest.approx({name: float(np.mean(d["path"] == code))
+                                        for code, name in ((0, "far"), (1, "table"), (2, "exact"))})
+    assert sum(s["paths"].values()) == pytest.approx(1.0) and s["paths"]["table"] > 0.5
+    assert s["vertices_without_table"] == 0
+
+
+def test_text_summary_gives_the_path_shares(scene_file, tmp_path):
+    _, path = scene_file
+    src = tmp_path / "p.npy"
+    np.save(src, points())
+    code, text = run("eval", path, src)
+    assert code == 0, text
+    line = [ln for ln in text.splitlines() if ln.startswith("paths: ")]
+    assert len(line) == 1 and all(f"{name} " in line[0] for name in ("far", "table", "exact")), text
 
 
 def test_nan_particles_refused_without_output(scene_file, tmp_path):
