@@ -1,11 +1,11 @@
-"""Evaluator acceptance figures (issue 5): accuracy against the exact reference, and speed.
+"""Runtime accuracy against the exact reference, and speed (issue 5's figures, on the compiled runtime).
 
     python benchmarks/bench_evaluator.py accuracy [--points 100000]   # scene + generic tables, 9 scenes x 2 poses
     python benchmarks/bench_evaluator.py real                          # fandisk, bunny, spot at 2 values of h
     python benchmarks/bench_evaluator.py speed [--particles 1000000]   # unit box container, h = 0.05
 
-Prints Markdown tables; writes out/bench_evaluator/*.json. Not a test: the numbers go into the
-README and the closing note.
+Prints one JSON line per row; writes out/bench_evaluator/*.json. Not a test: the numbers go into
+the README and the closing note. benchmarks/bench_runtime.py measures issue 11's targets.
 """
 from __future__ import annotations
 
@@ -25,10 +25,8 @@ import meshgen  # noqa: E402
 
 from sphprep import bake_tables, boundary_for, prepare_mesh  # noqa: E402
 from sphprep.exact import reference  # noqa: E402
-from sphprep.exact.integrals import ExactBlocks  # noqa: E402
-from sphprep.geometry import vertex_cones  # noqa: E402
-from sphprep.runtime.evaluator import Boundary  # noqa: E402
-from sphprep.runtime.lookup import orthogonal_octants  # noqa: E402
+from sphprep.runtime.boundary import path_shares  # noqa: E402
+from sphprep.runtime.table_blocks import NO_TABLE  # noqa: E402
 
 OUT = ROOT / "out" / "bench_evaluator"
 SHAPES = {
@@ -96,13 +94,14 @@ def accuracy(n_points: int) -> list[dict]:
             tables = bake_tables(h, scene=scene, progress=None)
             bake_s = time.perf_counter() - t0
             err_scene = np.abs(boundary_for(scene, tables).gamma(pts) - exact)
+            generic = boundary_for(scene, h=h)
             t0 = time.perf_counter()
-            err_gen_exact = np.abs(boundary_for(scene, h=h).gamma(pts) - exact)  # default: exact cones
-            gen_exact_s = time.perf_counter() - t0
-            err_gen = np.abs(boundary_for(scene, h=h, exact_cones=False).gamma(pts) - exact)
-            # generic tables carry residuals for orthogonal vertices only
-            ortho = orthogonal_vertex_mask(scene)
-            other = scene.vertex_position[~ortho]
+            res = generic.evaluate(pts, gradient=False, diagnostics=True)
+            gen_s = time.perf_counter() - t0
+            err_gen = np.abs(res.gamma - exact)
+            # generic tables carry residual tables for orthogonal vertices only: the particles near the
+            # others take the exact path
+            other = scene.vertex_position[generic.model.vertex_kind == NO_TABLE]
             far = min_vertex_distance(pts, other) > 1.5 * h if len(other) else np.ones(len(pts), bool)
             row = {"scene": name, "posed": posed, "points": int(len(pts)), "bake_seconds": bake_s,
                    "scene_max": float(err_scene.max()), "scene_p99": float(np.quantile(err_scene, 0.99)),
@@ -110,18 +109,11 @@ def accuracy(n_points: int) -> list[dict]:
                    "generic_max": float(err_gen.max()),
                    "generic_max_far": float(err_gen[far].max()) if far.any() else None,
                    "generic_max_near": float(err_gen[~far].max()) if (~far).any() else None,
-                   "box_like": name in BOX_LIKE,
-                   "generic_exact_cones_max": float(err_gen_exact.max()),
-                   "generic_exact_cones_seconds": gen_exact_s}
+                   "generic_paths": path_shares(res.diagnostics["path"]), "generic_seconds": gen_s,
+                   "box_like": name in BOX_LIKE}
             rows.append(row)
             print(json.dumps(row), flush=True)
     return rows
-
-
-def orthogonal_vertex_mask(scene):
-    cones = vertex_cones(scene)
-    angles = [scene.vertex_sector_angle[scene.vertex_slice(s)] for s in range(len(cones))]
-    return np.array([orthogonal_octants(r, n, a) is not None for (_, r, n), a in zip(cones, angles)], bool)
 
 
 def real_meshes() -> list[dict]:
@@ -141,21 +133,20 @@ def real_meshes() -> list[dict]:
             pts, ref = sample_points(scene, h, 5000, rng)
             exact = ref.gamma(pts)
             # scene tables would need one |cone| table per vertex (every vertex of a curved mesh is
-            # its own shape, 2-3 s each to bake): too slow here, so the exact cone stands in for
-            # them (alg1-exact: the model's own error) next to the generic tables (no residuals)
-            for label, make in (("generic tables", lambda: boundary_for(scene, h=h)),
-                                ("alg1-exact", lambda: Boundary(scene, ExactBlocks(scene, "poly6", h)))):
-                t0 = time.perf_counter()
-                b = make()
-                setup = time.perf_counter() - t0
-                t0 = time.perf_counter()
-                err = np.abs(b.gamma(pts) - exact)
-                run_s = time.perf_counter() - t0
-                rows.append({"mesh": name, "h_over_mean_edge": factor, "h": h, "method": label,
-                             "setup_seconds": setup, "seconds": run_s, "points": int(len(pts)),
-                             "max": float(err.max()), "p99": float(np.quantile(err, 0.99)),
-                             "rms": float(np.sqrt(np.mean(err**2)))})
-                print(json.dumps(rows[-1]), flush=True)
+            # its own shape, 2-3 s each to bake): with generic tables their particles take the exact path
+            t0 = time.perf_counter()
+            b = boundary_for(scene, h=h)
+            setup = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            res = b.evaluate(pts, gradient=False, diagnostics=True)
+            run_s = time.perf_counter() - t0
+            err = np.abs(res.gamma - exact)
+            rows.append({"mesh": name, "h_over_mean_edge": factor, "h": h, "method": "generic tables",
+                         "setup_seconds": setup, "seconds": run_s, "points": int(len(pts)),
+                         "paths": path_shares(res.diagnostics["path"]),
+                         "max": float(err.max()), "p99": float(np.quantile(err, 0.99)),
+                         "rms": float(np.sqrt(np.mean(err**2)))})
+            print(json.dumps(rows[-1]), flush=True)
     return rows
 
 

@@ -9,18 +9,20 @@ Usage (from the repository root)::
 ``generic`` bakes the generic tables at a few resolutions (float32 storage, as
 shipped) and prints bake seconds, bytes and max/RMS error of the stored cubic
 B-spline coefficients; ``scene`` does the same for the scene tables of one mesh
-(default: the bundled 7_8ths_cube); ``lookup`` times the runtime lookups
+(default: the bundled 7_8ths_cube); ``lookup`` times the runtime's compiled table blocks
 (values and gradients) per million queries. Everything is measured, nothing
 is asserted.
 """
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,7 +31,9 @@ sys.path.insert(0, str(ROOT))
 from sphprep.bake import tables as bake  # noqa: E402
 from sphprep.facade import default_tables  # noqa: E402
 from sphprep.prep.scene import prepare_mesh  # noqa: E402
-from sphprep.runtime.lookup import EdgeLookup, GridStack, OctantLookup, PlaneLookup  # noqa: E402
+from sphprep.runtime import table_blocks as tb  # noqa: E402
+from sphprep.runtime.model import build_model  # noqa: E402
+from sphprep.tools.scenes import box as box_mesh, l_prism as l_prism_mesh  # noqa: E402
 
 
 def _rows(tables, seconds, path):
@@ -96,34 +100,67 @@ def _time(fn, repeat=3):
     return best
 
 
+def _fields(block, model, n_query, **override):
+    """The model fields a table block takes (all but its last ``n_query`` parameters), by name."""
+    names = list(inspect.signature(block.py_func).parameters)[:-n_query]
+    return tuple(override[k] if k in override else getattr(model, k) for k in names)
+
+
+@numba.njit(cache=True)
+def _plane_loop(args, u):
+    acc = 0.0
+    for i in range(u.shape[0]):
+        v, g = tb.plane(*args, u[i])
+        acc += v + g
+    return acc
+
+
+@numba.njit(cache=True)
+def _edge_loop(args, d1, d2):
+    acc = 0.0
+    for i in range(d1.shape[0]):
+        v, g1, g2 = tb.edge(*args, i, d1[i], d2[i])
+        acc += v + g1 + g2
+    return acc
+
+
+@numba.njit(cache=True)
+def _cone_loop(args, s, p):
+    acc = 0.0
+    for i in range(p.shape[0]):
+        v, g0, g1, g2 = tb.cone(*args, s, p[i, 0], p[i, 1], p[i, 2])
+        acc += v + g0 + g1 + g2
+    return acc
+
+
 def lookup(args):
+    """The runtime's compiled table blocks (sphprep.runtime.table_blocks), one call per query in a
+    jitted loop, as Algorithm 1 makes them."""
     n = args.n
     rng = np.random.default_rng(0)
     tables = default_tables(args.kernel, h=1.0)
-    for interp in ("cubic",):
-        t = tables
-        pe = t.entries["plane"]
-        plane = PlaneLookup(pe.values, pe.extra["slope"], pe.grid_lo[0], pe.grid_step[0])
-        ee = t.entries["edge"]
-        edge = EdgeLookup(GridStack(ee.values[None], ee.grid_lo, ee.grid_step), plane)
-        oe = t.entries["octant"]
-        octant = OctantLookup(GridStack(oe.values[None], oe.grid_lo, oe.grid_step))
-        u = rng.uniform(-1, 1, n)
-        beta = rng.uniform(0.1, 3.0, n)
-        a, b = rng.uniform(-0.7, 0.7, (2, n))
-        d1 = np.sin(beta / 2) * a + np.cos(beta / 2) * b
-        d2 = np.sin(beta / 2) * a - np.cos(beta / 2) * b
-        p = rng.uniform(-1, 1, (n, 3))
-        corner = np.zeros((n, 8), bool)
-        corner[:, 7] = True
-        saddle = np.zeros((n, 8), bool)
-        saddle[:, [5, 6, 7]] = True
-        for label, fn in (("plane S1 + slope", lambda: plane(u)),
-                          ("edge S2 + grad (generic)", lambda: edge(beta, d1, d2)),
-                          ("octant corner + grad", lambda: octant(p, corner)),
-                          ("octant L saddle + grad", lambda: octant(p, saddle))):
-            sec = _time(fn)
-            print(f"{interp:>6s}  {label:<28s} {n / sec / 1e6:7.2f} M lookups/s")
+    # a convex box corner and an L-prism saddle: the generic octant table
+    box = build_model(prepare_mesh(box_mesh((2.0, 2.0, 2.0)), fluid="outside"), tables)
+    lp = build_model(prepare_mesh(l_prism_mesh(1.0, 2.0, 2.0), fluid="outside"), tables)
+    saddle = int(np.flatnonzero(lp.vertex_reach > 1.2)[0])
+    u = rng.uniform(-1, 1, n)
+    beta = rng.uniform(0.1, 3.0, n)
+    a, b = rng.uniform(-0.7, 0.7, (2, n))
+    d1 = np.sin(beta / 2) * a + np.cos(beta / 2) * b
+    d2 = np.sin(beta / 2) * a - np.cos(beta / 2) * b
+    p = rng.uniform(-1, 1, (n, 3))
+    # one "edge" per query, each with its own beta, all on the generic (beta, a, b) table
+    edges = dict(edge_beta=beta, edge_slice=np.full(n, -1, np.int64), edge_sin_half=np.sin(beta / 2),
+                 edge_cos_half=np.cos(beta / 2))
+    plane_args, edge_args = _fields(tb.plane, box, 1), _fields(tb.edge, box, 3, **edges)
+    box_cone, lp_cone = _fields(tb.cone, box, 4), _fields(tb.cone, lp, 4)
+    for label, fn in (("plane S1 + slope", lambda: _plane_loop(plane_args, u)),
+                      ("edge S2 + grad (generic)", lambda: _edge_loop(edge_args, d1, d2)),
+                      ("octant corner + grad", lambda: _cone_loop(box_cone, 0, box.vertex_position[0] + p)),
+                      ("octant L saddle + grad", lambda: _cone_loop(lp_cone, saddle, lp.vertex_position[saddle] + p))):
+        fn()  # compile (or load from the cache)
+        sec = _time(fn)
+        print(f"cubic  {label:<28s} {n / sec / 1e6:7.2f} M lookups/s")
 
 
 def main():

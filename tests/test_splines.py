@@ -127,22 +127,13 @@ def test_wedge_coordinates_are_the_cross_section_position():
         assert np.max(np.abs(e1 - d1)) < 1e-14 and np.max(np.abs(e2 - d2)) < 1e-14
 
 
-def _table_model(h=1.0, **kw):
-    """A stand-in for the runtime model with only the fields the table blocks read."""
-    u = np.linspace(-1, 1, 65)
-    base = dict(plane_values=0.5 * (1 - u), plane_slopes=-0.5 * np.ones_like(u), plane_lo=-1.0,
-                plane_step=float(u[1] - u[0]), h=h, edge_beta=np.array([np.pi / 2]), edge_slice=np.array([-1]),
-                edge_generic=np.full((9, 9, 6), 0.3), edge_generic_lo=np.array([0.0, -1.5, -0.5]),
-                edge_generic_step=np.array([np.pi / 4, 0.375, 0.3]), edge_slices=np.zeros((1, 4, 4)),
-                slice_lo=np.zeros((1, 2)), slice_step=np.ones((1, 2)))
-    base.update(kw)
-    return SimpleNamespace(**base)
-
-
 def test_edge_block_clamps_exactly_to_the_plane_table():
     # any monotone plane profile: where one plane covers the ball the edge must return the plane lookup itself
+    u = np.linspace(-1, 1, 65)
     for h in (1.0, 0.25):
-        m = _table_model(h)
+        base = rb.model_of(prepare_mesh(meshgen.box(), fluid="outside", h=h), default_tables("poly6", h=h))
+        m = base._replace(plane_values=0.5 * (1 - u), plane_slopes=-0.5 * np.ones_like(u), plane_lo=-1.0,
+                          plane_step=float(u[1] - u[0]))
         d2 = np.array([-0.4, 0.2, 0.9]) * h
         v, g1, g2 = rb.edge(m, [0, 0, 0], np.full(3, -1.2 * h), d2)
         assert np.allclose(v, 0.5 * (1 - d2 / h)) and np.allclose(g2, -0.5 / h) and np.all(g1 == 0)
