@@ -15,6 +15,7 @@ import pytest
 
 from sphprep.runtime import bvh as B
 from sphprep.runtime import distance as D
+from sphprep.tools import triangle_index as TI
 
 from sphprep import geometry as npi
 
@@ -251,7 +252,7 @@ def test_build_edge_cases_and_pickle():
     with pytest.raises(B.SphprepError):
         B.build_bvh(np.zeros((3, 2)), np.zeros((3, 2)))
     V, F = mg.icosphere(2)
-    bvh = B.build_triangle_bvh(V, F)
+    bvh = B.build_bvh(*B.triangle_boxes(V, F))
     back = pickle.loads(pickle.dumps(bvh))
     assert isinstance(back, B.BVH) and all(np.array_equal(x, y) for x, y in zip(back, bvh))
     assert len(pickle.dumps(bvh)) < 1.1 * bvh.nbytes + 2000
@@ -277,7 +278,7 @@ def _meshes():
 def _check_nearest(V, F, X, bvh):
     bd, bf = _brute_nearest(V, F, X)
     for x, d2, f in zip(X, bd, bf):
-        face, dist2, region, k, qx, qy, qz = B.nearest_triangle(*bvh, V, F, x, np.inf)
+        face, dist2, region, k, qx, qy, qz = TI._nearest(*bvh, V, F, x, np.inf)
         assert dist2 == d2  # same kernel: the minimum is bitwise the same
         if face != f:  # a tie
             ref = D.closest_on_triangle(x[0], x[1], x[2], V[F[face, 0]], V[F[face, 1]], V[F[face, 2]])
@@ -288,7 +289,7 @@ def _check_nearest(V, F, X, bvh):
 @pytest.mark.parametrize("name", list(_meshes()))
 def test_nearest_triangle_matches_brute_force(name):
     V, F = _meshes()[name]
-    bvh = B.build_triangle_bvh(V, F)
+    bvh = B.build_bvh(*B.triangle_boxes(V, F))
     lo, hi = V.min(0), V.max(0)
     X = np.vstack([RNG.uniform(lo - (hi - lo), hi + (hi - lo), (300, 3)),
                    _near_surface_points(V, F, 30, 1e-9, RNG)])
@@ -296,14 +297,14 @@ def test_nearest_triangle_matches_brute_force(name):
     # r_start bounds the search
     x = hi + 1.0
     d_true = np.sqrt(_brute_nearest(V, F, x[None])[0][0])
-    assert B.nearest_triangle(*bvh, V, F, x, d_true * 0.999)[0] == -1
-    assert B.nearest_triangle(*bvh, V, F, x, d_true * 1.001)[0] >= 0
+    assert TI._nearest(*bvh, V, F, x, d_true * 0.999)[0] == -1
+    assert TI._nearest(*bvh, V, F, x, d_true * 1.001)[0] >= 0
 
 
 def test_nearest_triangle_large_icosphere():
     V, F = mg.icosphere(6)  # 81920 faces
     V = V * (1 + 0.01 * RNG.uniform(-1, 1, (len(V), 1)))  # bumpy, breaks the symmetry
-    bvh = B.build_triangle_bvh(V, F)
+    bvh = B.build_bvh(*B.triangle_boxes(V, F))
     size = 2.0
     d = RNG.uniform(0.1, 1.0, 120) * size
     X = _unit(RNG.normal(size=(120, 3))) * (1 + d)[:, None]
@@ -329,7 +330,7 @@ def test_solid_indicator_matches_winding_number(name, fluid):
     V, F = _solid_meshes()[name]
     if fluid == "inside":  # container: fluid normals point into the enclosed volume
         F = F[:, ::-1].copy()
-    idx = B.TriangleIndex(V, F)
+    idx = TI.TriangleIndex(V, F)
     lo, hi = V.min(0), V.max(0)
     X = np.vstack([RNG.uniform(lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo), (400, 3)),
                    _near_surface_points(V, F, 150, 1e-9, RNG),
@@ -343,13 +344,12 @@ def test_solid_indicator_matches_winding_number(name, fluid):
     # the single-point API agrees with the batch
     for i in range(0, len(X), 97):
         face, d2, region, k, qx, qy, qz = idx.nearest(X[i])
-        assert B.inside_from_nearest(X[i], face, region, k, (qx, qy, qz), idx.face_normal, idx.edge_pn,
-                                     idx.vertex_pn, idx.F) == got[i]
+        assert idx.solid(X[i][None])[0] == got[i]
 
 
 def test_pseudonormals_of_a_box():
     V, F = mg.box()
-    fn, epn, vpn = B.pseudonormals(V, F)
+    fn, epn, vpn = TI.pseudonormals(V, F)
     np.testing.assert_allclose(np.linalg.norm(fn, axis=1), 1.0)
     # every corner of the unit box: angle-weighted normal along (+-1, +-1, +-1)
     np.testing.assert_allclose(_unit(vpn), _unit(V - 0.5), atol=1e-15)
@@ -357,17 +357,17 @@ def test_pseudonormals_of_a_box():
     a, b = V[F], V[np.roll(F, -1, axis=1)]
     mid = 0.5 * (a + b) - 0.5
     on_side_edge = (np.abs(np.abs(mid) - 0.5) < 1e-12).sum(axis=2) == 2
-    np.testing.assert_allclose(epn[on_side_edge], 2 * mid[on_side_edge], atol=1e-15)
-    np.testing.assert_allclose(epn[~on_side_edge], 2 * np.repeat(fn[:, None], 3, 1)[~on_side_edge], atol=1e-15)
+    np.testing.assert_allclose(epn[on_side_edge], _unit(mid[on_side_edge]), atol=1e-15)
+    np.testing.assert_allclose(epn[~on_side_edge], np.repeat(fn[:, None], 3, 1)[~on_side_edge], atol=1e-15)
     # an open mesh: the boundary edges get the face normal alone
-    fn1, epn1, _ = B.pseudonormals(V, F[:1])
+    fn1, epn1, _ = TI.pseudonormals(V, F[:1])
     np.testing.assert_allclose(epn1[0], np.repeat(fn1, 3, 0))
 
 
 @pytest.mark.parametrize("mesh", [mg.icosphere(2), mg.l_prism(), mg.pyramid()])
 def test_pseudonormals_match_numpy(mesh):
     V, F = mesh
-    fn, epn, vpn = B.pseudonormals(V, F)
+    fn, epn, vpn = TI.pseudonormals(V, F)
     t = V[F]
     n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -376,28 +376,28 @@ def test_pseudonormals_match_numpy(mesh):
     ang = np.arccos(np.clip(np.einsum("fik,fik->fi", _unit(e_out), _unit(e_in)), -1, 1))
     want = np.zeros_like(V)
     np.add.at(want, F.reshape(-1), (ang[:, :, None] * n[:, None, :]).reshape(-1, 3))
-    np.testing.assert_allclose(vpn, want, atol=1e-12)
+    np.testing.assert_allclose(vpn, _unit(want), atol=1e-12)
     where = {(int(F[f, j]), int(F[f, (j + 1) % 3])): f for f in range(len(F)) for j in range(3)}
     for f in range(len(F)):
         for j in range(3):
             g = where[(int(F[f, (j + 1) % 3]), int(F[f, j]))]
-            np.testing.assert_allclose(epn[f, j], n[f] + n[g], atol=1e-15)
+            np.testing.assert_allclose(epn[f, j], _unit(n[f] + n[g]), atol=1e-15)
 
 
 def test_index_has_no_h_and_memory_scales_with_faces():
     assert "h" not in inspect.signature(B.build_bvh).parameters
-    assert "h" not in inspect.signature(B.TriangleIndex).parameters
+    assert "h" not in inspect.signature(TI.TriangleIndex).parameters
     V, F = mg.box((0.0, 0.0, 0.0), (10.0, 5.0, 3.0))  # a 10 m x 5 m x 3 m tank
     F = F[:, ::-1].copy()  # container
-    tank = B.TriangleIndex(V, F)
+    tank = TI.TriangleIndex(V, F)
     assert tank.bvh.nbytes < 200 * len(F)
     for s in (1e-3, 1e3):  # the same mesh at another scale: the same index size
-        assert B.TriangleIndex(V * s, F).bvh.nbytes == tank.bvh.nbytes
+        assert TI.TriangleIndex(V * s, F).bvh.nbytes == tank.bvh.nbytes
     inside = RNG.uniform((0.01, 0.01, 0.01), (9.99, 4.99, 2.99), (1000, 3))
     outside = RNG.uniform(-3.0, 13.0, (4000, 3))
     outside = outside[np.any((outside < 0) | (outside > (10.0, 5.0, 3.0)), axis=1)]
     assert not tank.solid(inside).any()
     assert tank.solid(outside).all()
     big = mg.icosphere(4)
-    per_face = B.build_triangle_bvh(*big).nbytes / len(big[1])
+    per_face = B.build_bvh(*B.triangle_boxes(*big)).nbytes / len(big[1])
     assert per_face < 130  # O(N): ~105 bytes per face at leaf_size 4

@@ -1,5 +1,7 @@
 """Bounding-volume hierarchy over axis-aligned boxes, jitted queries, and the solid indicator.
 
+(``sphprep.tools.triangle_index`` wraps these for numpy callers.)
+
 Memory and set-up depend only on the number of boxes (no grid, no h): about 100 bytes per
 box with the default ``leaf_size=4`` (measured in tests/test_runtime_index.py).
 
@@ -15,7 +17,8 @@ Layout (:class:`BVH`, a NamedTuple of plain numpy arrays; pickles as arrays):
 - ``order`` (N,) i8: the caller's item index in each slot.
 
 The jitted queries take these arrays explicitly, in this field order, so ``*bvh`` passes them:
-``query_ball(*bvh, x, r, out)``.  Build: top-down, split at the median centroid along the
+``query_ball(*bvh, x, r, out)``; the runtime's loop uses :func:`ball_items` and
+:func:`nearest_face`, which take caller-owned traversal stacks.  Build: top-down, split at the median centroid along the
 longest axis of the node's centroid box (in-place quickselect, jitted), so the tree is
 balanced: depth <= ceil(log2(N)) + 1, and the fixed traversal stacks (64 entries) cannot
 overflow for any N < 2**60.
@@ -28,11 +31,12 @@ works unchanged for obstacles and containers.  Exact for a closed, edge-manifold
 oriented mesh without self-intersections.  Limits, documented rather than hidden:
 
 - a NON-MANIFOLD VERTEX (several fans touching at one vertex, e.g. two solids touching at a
-  corner, or a pinched vertex): :func:`pseudonormals` sums the angle-weighted normals of all
-  its fans into one vertex normal, which is not a valid pseudo-normal for each fan; a point
+  corner, or a pinched vertex): the scene's vertex pseudo-normal (``sphprep.geometry``) sums the
+  angle-weighted normals of all its fans into one vertex normal, which is not a valid pseudo-normal for each fan; a point
   whose nearest feature is exactly that vertex can get the wrong side (points whose nearest
   feature is a face or an edge are unaffected).  A per-fan (corner) pseudo-normal, as in
-  :mod:`sphprep.reference`, would fix it.
+  :mod:`sphprep.exact.reference`, would fix it. (Overlapping or touching bodies are merged by
+  ``sphprep mesh``, so prepared scenes rarely have one.)
 - an open edge (used by one face only) gets the face normal alone as its pseudo-normal, a
   non-manifold edge the sum of two of its faces; neither is a closed surface, so the side is
   only meaningful locally.
@@ -211,11 +215,6 @@ def triangle_boxes(V, F):
     return t.min(axis=1), t.max(axis=1)
 
 
-def build_triangle_bvh(V, F, leaf_size: int = 4) -> BVH:
-    """BVH whose items are the faces F of the mesh (V, F); items = face indices."""
-    return build_bvh(*triangle_boxes(V, F), leaf_size=leaf_size)
-
-
 # ---------------------------------------------------------------------------------------------
 # queries
 # ---------------------------------------------------------------------------------------------
@@ -292,13 +291,6 @@ def ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order
 
 
 @numba.njit(cache=True)
-def _nearest(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
-             x0, x1, x2, best2):
-    return nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
-                        x0, x1, x2, best2, np.empty(STACK, np.int64), np.empty(STACK))
-
-
-@numba.njit(cache=True)
 def nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
                  x0, x1, x2, best2, stack, sd2):
     """Branch-and-bound nearest face within sqrt(best2), with caller-owned stacks (STACK each)."""
@@ -340,98 +332,9 @@ def nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi, ord
     return face, best2, region, k, qx, qy, qz
 
 
-@numba.njit(cache=True)
-def nearest_triangle(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F, x, r_start):
-    """Exact nearest face of the mesh (V, F) to the point x within distance r_start (inf: any).
-
-    The BVH must have been built over the faces' boxes (items = face indices).  Returns
-    ``(face, dist2, region, k, qx, qy, qz)`` (feature convention of
-    :func:`sphprep.runtime.distance.closest_on_triangle`); face = -1, dist2 = r_start**2 and
-    q = NaN when no face lies within r_start.  On exact ties the first face found is kept.
-    """
-    best2 = r_start * r_start if r_start < np.inf else np.inf
-    return _nearest(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
-                    x[0], x[1], x[2], best2)
-
-
 # ---------------------------------------------------------------------------------------------
 # solid indicator
 # ---------------------------------------------------------------------------------------------
-@numba.njit(cache=True)
-def _face_normals_vertex_pn(V, F):
-    nF, nV = F.shape[0], V.shape[0]
-    fn = np.zeros((nF, 3))
-    vpn = np.zeros((nV, 3))
-    for f in range(nF):
-        i0, i1, i2 = F[f, 0], F[f, 1], F[f, 2]
-        ux, uy, uz = V[i1, 0] - V[i0, 0], V[i1, 1] - V[i0, 1], V[i1, 2] - V[i0, 2]
-        wx, wy, wz = V[i2, 0] - V[i0, 0], V[i2, 1] - V[i0, 1], V[i2, 2] - V[i0, 2]
-        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
-        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if ln > 0.0:
-            fn[f, 0], fn[f, 1], fn[f, 2] = nx / ln, ny / ln, nz / ln
-        for j in range(3):
-            a, b, c = F[f, j], F[f, (j + 1) % 3], F[f, (j + 2) % 3]
-            ox, oy, oz = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
-            ix, iy, iz = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
-            cx, cy, cz = oy * iz - oz * iy, oz * ix - ox * iz, ox * iy - oy * ix
-            ang = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ox * ix + oy * iy + oz * iz)
-            vpn[a, 0] += ang * fn[f, 0]
-            vpn[a, 1] += ang * fn[f, 1]
-            vpn[a, 2] += ang * fn[f, 2]
-    return fn, vpn
-
-
-@numba.njit(cache=True)
-def _edge_pn(F, fn, key, srt):
-    """Pair each directed edge with a reversed one in its run of equal undirected keys."""
-    nF = F.shape[0]
-    epn = np.empty((nF, 3, 3))
-    for g in range(nF):
-        for j in range(3):
-            for d in range(3):
-                epn[g, j, d] = fn[g, d]
-    n = srt.shape[0]
-    s = 0
-    while s < n:
-        e = s + 1
-        while e < n and key[srt[e]] == key[srt[s]]:
-            e += 1
-        for i in range(s, e):
-            de = srt[i]
-            g, j = de // 3, de % 3
-            a = F[g, j]
-            for t in range(s, e):  # runs have length 2 on an edge-manifold mesh
-                do = srt[t]
-                h, l = do // 3, do % 3
-                if F[h, l] != a:  # the reverse direction
-                    for d in range(3):
-                        epn[g, j, d] += fn[h, d]
-                    break
-        s = e
-    return epn
-
-
-def pseudonormals(V, F):
-    """(face_normal (F,3), edge_pn (F,3,3), vertex_pn (V,3)) of the oriented mesh (V, F).
-
-    face_normal: unit normals (right-hand rule; into the fluid for a prepared scene; zero for a
-    zero-area face).  edge_pn[f, k]: pseudo-normal of edge k (corner k -> k+1) of face f, the
-    sum of the normals of f and of the face across that edge (f's own normal alone for an open
-    edge; the first reversed partner for a non-manifold edge).  vertex_pn[v]: angle-weighted
-    sum of the normals of all faces at v (see the module notes on non-manifold vertices).
-    Not normalised: only their signs against x - q matter.
-    """
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    fn, vertex_pn = _face_normals_vertex_pn(V, F)
-    src = F.reshape(-1)
-    dst = np.roll(F, -1, axis=1).reshape(-1)
-    key = np.minimum(src, dst) * len(V) + np.maximum(src, dst)
-    edge_pn = _edge_pn(F, fn, key, np.argsort(key))
-    return fn, edge_pn, vertex_pn
-
-
 @numba.njit(cache=True, inline="always")
 def _inside9(x0, x1, x2, face, region, k, qx, qy, qz, face_normal, edge_pn, vertex_pn, F):
     if face < 0:
@@ -444,54 +347,3 @@ def _inside9(x0, x1, x2, face, region, k, qx, qy, qz, face_normal, edge_pn, vert
         v = F[face, k]
         n0, n1, n2 = vertex_pn[v, 0], vertex_pn[v, 1], vertex_pn[v, 2]
     return (x0 - qx) * n0 + (x1 - qy) * n1 + (x2 - qz) * n2 < 0.0
-
-
-@numba.njit(cache=True)
-def inside_from_nearest(x, face, region, k, q, face_normal, edge_pn, vertex_pn, F):
-    """True when x is on the solid side of its nearest feature: (x - q) . N < 0.
-
-    x, q: length-3 (q = the nearest point, e.g. ``(qx, qy, qz)`` from :func:`nearest_triangle`);
-    face, region, k: its feature; the arrays from :func:`pseudonormals` and the faces F.
-    False for face < 0 (nothing found) and for a point on the surface.
-    """
-    return _inside9(x[0], x[1], x[2], face, region, k, q[0], q[1], q[2], face_normal, edge_pn, vertex_pn, F)
-
-
-@numba.njit(parallel=True, cache=True)
-def solid_indicator(points, node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
-                    face_normal, edge_pn, vertex_pn):
-    """bool (P,): is each point on the solid side of the mesh (exact nearest feature + pseudo-normal)."""
-    P = points.shape[0]
-    res = np.zeros(P, np.bool_)
-    for i in prange(P):
-        x0, x1, x2 = points[i, 0], points[i, 1], points[i, 2]
-        face, d2, region, k, qx, qy, qz = _nearest(node_lo, node_hi, node_first, node_count, item_lo, item_hi,
-                                                   order, V, F, x0, x1, x2, np.inf)
-        res[i] = _inside9(x0, x1, x2, face, region, k, qx, qy, qz, face_normal, edge_pn, vertex_pn, F)
-    return res
-
-
-class TriangleIndex:
-    """Convenience bundle for a mesh: BVH over its faces plus the pseudo-normals (all arrays)."""
-
-    def __init__(self, V, F, leaf_size: int = 4):
-        self.V = np.ascontiguousarray(V, dtype=np.float64)
-        self.F = np.ascontiguousarray(F, dtype=np.int64)
-        self.bvh = build_triangle_bvh(self.V, self.F, leaf_size)
-        self.face_normal, self.edge_pn, self.vertex_pn = pseudonormals(self.V, self.F)
-
-    def nearest(self, x, r_start=math.inf):
-        return nearest_triangle(*self.bvh, self.V, self.F, np.asarray(x, dtype=np.float64), float(r_start))
-
-    def ball(self, x, r, cap: int = 64):
-        x = np.asarray(x, dtype=np.float64)
-        out = np.empty(cap, np.int64)
-        n = query_ball(*self.bvh, x, float(r), out)
-        if n > cap:
-            out = np.empty(n, np.int64)
-            n = query_ball(*self.bvh, x, float(r), out)
-        return out[:n].copy()
-
-    def solid(self, points):
-        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        return solid_indicator(pts, *self.bvh, self.V, self.F, self.face_normal, self.edge_pn, self.vertex_pn)

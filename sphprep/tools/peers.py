@@ -38,7 +38,7 @@ from sphprep.exact.kernels import get as get_kernel
 from sphprep.exact.reference import Reference
 from sphprep.facade import boundary_for, default_tables
 from sphprep.geometry import triangle_distance
-from sphprep.runtime.bvh import TriangleIndex
+from sphprep.tools.triangle_index import TriangleIndex
 from sphprep.scene_file import is_container
 
 #: The method ids of the bench, in report order.
@@ -79,7 +79,7 @@ class SurfaceQuery:
     reaches within h of the point (a k-d tree over the points), then the exact point-triangle
     distance (:func:`sphprep.geometry.triangle_distance`). Side: the exact nearest surface point
     and its angle-weighted pseudo-normal, from the runtime's compiled BVH
-    (:class:`sphprep.runtime.bvh.TriangleIndex`), for every point near or far.
+    (:class:`sphprep.tools.triangle_index.TriangleIndex`), for every point near or far.
     """
 
     def __init__(self, vertices, faces, h: float):
