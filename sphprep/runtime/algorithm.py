@@ -96,7 +96,10 @@ def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
 
 
 @numba.njit(cache=True)
-def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip,
+def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
+              vertex_edges, edge_convex, edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic,
+              edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes,
+              plane_lo, plane_step, h, s, x0, x1, x2, flip,
               c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv):
     """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``.
 
@@ -150,7 +153,8 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
             s2 = edg_s2[cached]
             v0, v1, v2 = edg_gv[cached, 0], edg_gv[cached, 1], edg_gv[cached, 2]
         else:
-            s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices,
+            s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo,
+                              edge_generic_step, edge_slices,
                               slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e,
                               sf * c_d[kp], sf * c_d[k])
             na = facet_normal[vertex_facets[j0 + kp]]
@@ -235,9 +239,19 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
 
 
 @numba.njit(cache=True, _nrt=False)
-def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal, vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets, facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position, vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach, vertex_kind, vertex_shape, vertex_rotation, vertex_octants, vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo, vtx_item_hi, vtx_order, plane_values, plane_slopes, plane_lo, plane_step, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, octant, octant_lo, octant_step, shapes, shape_lo, shape_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
+def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
+                   vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
+                   tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
+                   facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position,
+                   vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach,
+                   vertex_kind, vertex_shape, vertex_rotation, vertex_octants, vtx_node_lo, vtx_node_hi,
+                   vtx_node_first, vtx_node_count, vtx_item_lo, vtx_item_hi, vtx_order, plane_values,
+                   plane_slopes, plane_lo, plane_step, edge_generic, edge_generic_lo, edge_generic_step,
+                   edge_slices, slice_lo, slice_step, octant, octant_lo, octant_step, shapes, shape_lo,
+                   shape_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
                    edge_sin_half, edge_cos_half, vertex_sector_reflex,
-                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, verts, vsel, c_d, c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, x, fac_s1, fac_ds1, edg_s2, edg_gv,
+                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, verts, vsel, c_d,
+                   c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, x, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
                    out_edges, out_vertices, out_inside):
     """Particles start..stop-1 of ``points`` (world frame; world = rotation @ body + translation):
@@ -305,7 +319,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                                                                    stack, stack_d2)
                 inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
                                   vertex_pseudonormal, faces)
-                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
+                        1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
                 break
             inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
                               vertex_pseudonormal, faces)
@@ -459,7 +474,10 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 b = edg_b[j]
                 convex = edge_convex[e] != flip
                 sign = 1.0 if convex else -1.0
-                s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * fac_d[a], sf * fac_d[b])
+                s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic,
+                                  edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step,
+                                  plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * fac_d[a],
+                                  sf * fac_d[b])
                 na = facet_normal[fac[a]]
                 nb = facet_normal[fac[b]]
                 edg_s2[j] = s2
@@ -487,10 +505,19 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             n_res = 0
             for i in range(nv):
                 s = vsel[i]
-                core, c0, c1, c2, active = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip, c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv)
+                core, c0, c1, c2, active = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets,
+                                                     vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex,
+                                                     edge_beta, edge_sin_half, edge_cos_half, edge_slice,
+                                                     edge_generic, edge_generic_lo, edge_generic_step,
+                                                     edge_slices, slice_lo, slice_step, plane_values,
+                                                     plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip,
+                                                     c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1,
+                                                     fac_ds1, edg, ne, edg_s2, edg_gv)
                 if not active:
                     continue
-                cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step, vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2)
+                cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant,
+                                      octant_lo, octant_step, vertex_shape, shape_radius, shapes, shape_lo,
+                                      shape_step, h, s, x0, x1, x2)
                 if flip:
                     cv = 1.0 - cv
                     v0, v1, v2 = -v0, -v1, -v2

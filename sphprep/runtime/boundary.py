@@ -92,7 +92,8 @@ class Boundary:
 
     def __getstate__(self):
         # the model is plain arrays; the scene and tables objects are not needed to evaluate
-        return {"model": self.model, "_model_tuple": tuple(self.model), "h": self.h, "kernel": self.kernel, "threads": self.threads,
+        return {"model": self.model, "_model_tuple": tuple(self.model), "h": self.h, "kernel": self.kernel,
+                "threads": self.threads,
                 "_rotation": self._rotation, "_translation": self._translation, "scene": None, "tables": None}
 
     # ---- pose ---------------------------------------------------------------------------------

@@ -30,7 +30,8 @@ def plane(plane_values, plane_slopes, plane_lo, plane_step, h, d):
 
 
 @numba.njit(cache=True)
-def edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, d1, d2):
+def edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step,
+         edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, d1, d2):
     """(S2, dS2/dd1, dS2/dd2) of scene edge e at plane distances d1, d2 (docs/tables-format.md)."""
     u1 = d1 / h
     u2 = d2 / h
@@ -67,7 +68,8 @@ def edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge
 
 
 @numba.njit(cache=True)
-def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step, vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2):
+def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step,
+         vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2):
     """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
     rot = vertex_rotation[s]
     r0 = (x0 - vertex_position[s, 0]) / h
