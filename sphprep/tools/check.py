@@ -481,9 +481,7 @@ def penetration_cases(h: float) -> list[Case]:
     paths = [line((rim + [-1.5, 0, z]) * h, (rim + [1.5, 0, z]) * h, PATH_STEP * h) for z in (0.0, 0.3)]
     paths.append(line((rim + [-0.5, 0, -1.5]) * h, (rim + [-0.5, 0, 1.5]) * h, PATH_STEP * h))
     out.append(Case("penetration/thin-plate-rim", "penetration", "around the rim of a plate of thickness h/3",
-                    V * h, F, "outside", h, pts, paths,
-                    approximate="approximate by design: both sheets of a wall thinner than h meet at its rim "
-                                "inside one support (docs/method.md §5)"))
+                    V * h, F, "outside", h, pts, paths))  # exact: the runtime's exact path serves the rim
     return out
 
 
