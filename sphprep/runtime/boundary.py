@@ -11,7 +11,6 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numba
 import numpy as np
 
 from ..errors import SphprepError
@@ -55,7 +54,7 @@ class Boundary:
 
     ``Boundary(scene, tables)``: a scene (``sphprep.load_scene`` result, or a scene file path) and
     tables (``sphprep.load_tables`` result, or a tables file path) for the same kernel and h.
-    ``threads`` caps numba's thread count for this object's calls.
+    ``threads``: threads per call (default: numba's thread count, ``NUMBA_NUM_THREADS``).
     """
 
     def __init__(self, scene: Any, tables: Tables | str | os.PathLike, *, threads: int | None = None):
@@ -142,37 +141,31 @@ class Boundary:
                     "vertices": np.empty(n, np.int32), "inside": np.empty(n, np.bool_)}
         m = self.model
         R, t = self._rotation, self._translation
-        old = numba.get_num_threads()
-        if self.threads:
-            numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
-        try:
-            for start in range(0, n, CHUNK):
-                stop = min(n, start + CHUNK)
-                xc = np.ascontiguousarray(x[start:stop], dtype=np.float64)
-                bad = ~np.isfinite(xc).all(axis=1)
-                if bad.any():
-                    raise SphprepError(f"{int(bad.sum())} particle positions are NaN or inf (first at index "
-                                       f"{start + int(np.flatnonzero(bad)[0])}); remove or fix them before evaluating")
-                k = stop - start
-                g = np.empty(k)
-                gg = np.empty((k, 3)) if gradient else np.empty((0, 3))
-                if diagnostics:
-                    dp, dn, de, dv, di = (np.empty(k, np.int8), np.empty(k, np.int32), np.empty(k, np.int32),
-                                          np.empty(k, np.int32), np.empty(k, np.bool_))
-                else:
-                    dp, dn, de, dv, di = (np.empty(0, np.int8), np.empty(0, np.int32), np.empty(0, np.int32),
-                                          np.empty(0, np.int32), np.empty(0, np.bool_))
-                evaluate_into(self._model_tuple, xc, R, t, g, gg, dp, dn, de, dv, di)
-                gamma[start:stop] = g
-                if gradient:
-                    grad[start:stop] = gg
-                if diagnostics:
-                    for key, arr in zip(("path", "planes", "edges", "vertices", "inside"), (dp, dn, de, dv, di)):
-                        diag[key][start:stop] = arr
-                if progress is not None:
-                    progress(stop, n)
-        finally:
-            numba.set_num_threads(old)
+        for start in range(0, n, CHUNK):
+            stop = min(n, start + CHUNK)
+            xc = np.ascontiguousarray(x[start:stop], dtype=np.float64)
+            bad = ~np.isfinite(xc).all(axis=1)
+            if bad.any():
+                raise SphprepError(f"{int(bad.sum())} particle positions are NaN or inf (first at index "
+                                   f"{start + int(np.flatnonzero(bad)[0])}); remove or fix them before evaluating")
+            k = stop - start
+            g = np.empty(k)
+            gg = np.empty((k, 3)) if gradient else np.empty((0, 3))
+            if diagnostics:
+                dp, dn, de, dv, di = (np.empty(k, np.int8), np.empty(k, np.int32), np.empty(k, np.int32),
+                                      np.empty(k, np.int32), np.empty(k, np.bool_))
+            else:
+                dp, dn, de, dv, di = (np.empty(0, np.int8), np.empty(0, np.int32), np.empty(0, np.int32),
+                                      np.empty(0, np.int32), np.empty(0, np.bool_))
+            evaluate_into(self._model_tuple, xc, R, t, g, gg, dp, dn, de, dv, di, threads=self.threads)
+            gamma[start:stop] = g
+            if gradient:
+                grad[start:stop] = gg
+            if diagnostics:
+                for key, arr in zip(("path", "planes", "edges", "vertices", "inside"), (dp, dn, de, dv, di)):
+                    diag[key][start:stop] = arr
+            if progress is not None:
+                progress(stop, n)
         return Result(gamma, grad, diag)
 
 

@@ -1,14 +1,16 @@
 """Arrays of particles through :func:`~sphprep.runtime.algorithm.point`, on all threads.
 
-One compiled entry point, :func:`evaluate_into`, fills caller-owned output arrays for a chunk of
-particles: gamma (clamped to [0, 1]), optionally its gradient (world frame) and the per-particle
-diagnostics. Threads take blocks of particles (numba ``prange``); each block owns its scratch.
+:func:`gamma_into` (compiled, callable from a solver's own ``@numba.njit`` code) fills
+caller-owned output arrays for a range of particles: gamma (clamped to [0, 1]), optionally its
+gradient (world frame) and the per-particle diagnostics. :func:`evaluate_into` runs it on several
+threads over blocks of particles; each call owns its scratch arrays.
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numba
 import numpy as np
-from numba import prange
 
 from .algorithm import CAP, Work, evaluate_block, needed_triangles
 from .model import Model
@@ -36,7 +38,7 @@ def new_work(max_valence, n_tri=256):
                 np.empty(3), np.empty(CAP), np.empty(CAP), np.empty(4 * CAP), np.empty((4 * CAP, 3)))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
                start=0, stop=-1):
     """Particles start..stop-1 (stop -1: all) on this thread; ``m`` is ``tuple(model)``.
@@ -62,17 +64,29 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
         start = at
 
 
-@numba.njit(parallel=True, cache=True)
-def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges,
-                  n_vertices, inside):
-    """Evaluate ``points`` (N,3) float64, world frame; world = rotation @ body + translation.
+def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
+                  threads: int | None = None) -> None:
+    """Evaluate ``points`` (N,3) float64, world frame; world = rotation @ body + translation, on
+    ``threads`` threads (default: numba's thread count).
 
-    ``m`` is ``tuple(model)`` (numba unpacks plain tuples into arguments, not NamedTuples).
-
+    ``m`` is ``tuple(model)`` (numba unpacks plain tuples into arguments, not NamedTuples);
     ``grad`` is (N,3) or (0,3) (not wanted); the diagnostics arrays are (N,) or (0,).
+    Threads run :func:`gamma_into` on blocks of particles; it releases the GIL (``nogil``), so
+    they run in parallel. A ``prange`` loop would do the same but compiles the whole call tree a
+    second time for the parallel context (measured: 25 s more on a cold cache).
     """
     n = points.shape[0]
-    n_blocks = (n + BLOCK - 1) // BLOCK
-    for b in prange(n_blocks):
+    workers = max(1, int(threads or numba.get_num_threads()))
+    if workers == 1 or n <= BLOCK:
+        gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside)
+        return
+    # several blocks per thread, so a thread that gets the expensive particles is not the last
+    step = max(BLOCK, -(-n // (8 * workers)))
+    starts = range(0, n, step)
+
+    def run(start):
         gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
-                   b * BLOCK, min(n, (b + 1) * BLOCK))
+                   start, min(n, start + step))
+
+    with ThreadPoolExecutor(workers) as pool:
+        list(pool.map(run, starts))

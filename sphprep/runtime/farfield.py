@@ -17,7 +17,6 @@ import math
 
 import numba
 import numpy as np
-from numba import prange
 
 from .bvh import STACK, _inside9, ball_items, nearest_face
 
@@ -41,15 +40,15 @@ def grid_for(lo: np.ndarray, hi: np.ndarray, h: float) -> tuple[np.ndarray, floa
     return lo, cell, shape
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
 def _near_cells(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h):
     """1 where some triangle's box comes within h + half a cell diagonal of the cell centre."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     near = np.zeros(nx * ny * nz, np.int8)
     reach = h + 0.5 * math.sqrt(3.0) * cell
-    for i in prange(nx):
-        out = np.empty(1, np.int64)
-        stack = np.empty(STACK, np.int64)
+    out = np.empty(1, np.int64)
+    stack = np.empty(STACK, np.int64)
+    for i in range(nx):
         for j in range(ny):
             for k in range(nz):
                 c0 = lo[0] + (i + 0.5) * cell
