@@ -16,19 +16,27 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from ._version import __version__
-from .errors import SphprepError
-from .h5io import SCHEMA_VERSIONS, atomic_h5, attr_str, open_h5
+from .errors import SphprepError, check_h
+from .h5io import SCHEMA_VERSIONS, atomic_h5, attr_str, open_h5, read_verified
+
+#: the kernels a scene may name (the same list as sphprep.tables_file.KERNEL_NAMES)
+KERNEL_NAMES = ("poly6", "cubic", "wendland")
 
 FLUID_SIDES = ("outside", "inside")
 REGENERATE = "regenerate it with `sphprep mesh`"
 
 
-def _array(path: str, dtype: str, trailing: tuple[int, ...], count: str) -> Any:
-    """A scene array field: stored at ``path`` as ``dtype``, shape (count, *trailing)."""
-    return field(metadata={"path": path, "dtype": dtype, "trailing": trailing, "count": count})
+def _array(path: str, dtype: str, trailing: tuple[int, ...], count: str, optional: bool = False) -> Any:
+    """A scene array field: stored at ``path`` as ``dtype``, shape (count, *trailing). An ``optional``
+    field may be absent from a file (older writers) and is then computed on reading (:data:`DEFAULTS`)."""
+    meta = {"path": path, "dtype": dtype, "trailing": trailing, "count": count, "optional": optional}
+    if optional:
+        return field(default=None, metadata=meta)
+    return field(metadata=meta)
 
 
 @dataclass(eq=False)
@@ -64,6 +72,8 @@ class SceneData:
     vertex_edges: np.ndarray = _array("vertices/edges", "i8", (), "N")
     vertex_rays: np.ndarray = _array("vertices/rays", "f8", (3,), "N")
     vertex_sector_angle: np.ndarray = _array("vertices/sector_angle", "f8", (), "N")
+    #: largest distance (world units) of a facet's vertices from its plane; computed when absent
+    facet_deviation: np.ndarray = _array("facets/deviation", "f8", (), "P", optional=True)
     # root attributes
     fluid: str = "outside"
     n_bodies: int = 0
@@ -78,6 +88,11 @@ class SceneData:
     fingerprint: str = ""
     sphprep_version: str = __version__
     created: str = ""
+
+    def __post_init__(self):
+        if self.facet_deviation is None and self.vertices is not None:
+            self.facet_deviation = facet_deviation(self.vertices, self.faces, self.face_facet, self.facet_normal,
+                                                   self.facet_offset)
 
     # ---- counts ----------------------------------------------------------------------------
     @property
@@ -133,6 +148,21 @@ def scene_fingerprint(vertices: np.ndarray, faces: np.ndarray, fluid: str) -> st
     return digest.hexdigest()
 
 
+def facet_deviation(vertices, faces, face_facet, facet_normal, facet_offset) -> np.ndarray:
+    """(P,) largest ``|n . v - offset|`` over the vertices of each facet's faces (world units): how far
+    the facet is from planar. The runtime computes the same to send facets beyond 1e-7 h to its exact path."""
+    V = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    F = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    ff = np.asarray(face_facet, dtype=np.int64).reshape(-1)
+    fn = np.asarray(facet_normal, dtype=np.float64).reshape(-1, 3)
+    foff = np.asarray(facet_offset, dtype=np.float64).reshape(-1)
+    out = np.zeros(len(fn))
+    if len(F):
+        dev = np.abs(np.einsum("fkj,fj->fk", V[F], fn[ff]) - foff[ff][:, None]).max(axis=1)
+        np.maximum.at(out, ff, dev)
+    return out
+
+
 def write_scene(path: str | os.PathLike, scene: SceneData, force: bool = False) -> Path:
     """Write a scene file atomically (temporary file, then rename); refuse to overwrite without ``force``."""
     path = Path(path)
@@ -159,40 +189,69 @@ def write_scene(path: str | os.PathLike, scene: SceneData, force: bool = False) 
 
 def read_scene_fields(path: str | os.PathLike) -> dict[str, Any]:
     """Every field of a scene file as keyword arguments of :class:`SceneData` (or a subclass),
-    validated: kind, version, completeness, shapes, sizes and the fingerprint."""
+    validated: kind, version, completeness, shapes, sizes, value ranges, the fingerprint and the
+    content checksum (h5io), so a damaged file is refused in one line and never read as other data."""
     path = Path(path)
-    values: dict[str, Any] = {}
     with open_h5(path, "scene") as f:
-        for fd in ARRAY_FIELDS:
-            where, trailing = fd.metadata["path"], fd.metadata["trailing"]
-            if where not in f:
-                raise SphprepError(f"{path} is not a complete scene file: dataset /{where} is missing; {REGENERATE}")
-            data = f[where][()]
-            if data.shape[1:] != trailing:
-                raise SphprepError(f"{path}: dataset /{where} has shape {data.shape}, expected (n, "
-                                   f"{', '.join(map(str, trailing))}); {REGENERATE}")
-            values[fd.name] = data.astype(fd.metadata["dtype"])
-        missing = [a for a in ROOT_ATTRS if a not in f.attrs]
-        if missing:
-            raise SphprepError(f"{path} is not a complete scene file: attributes {', '.join(missing)} are missing; "
-                               f"{REGENERATE}")
-        attrs = {a: f.attrs[a] for a in ROOT_ATTRS}
-        version = attr_str(f.attrs.get("sphprep_version", ""))
-        created = attr_str(f.attrs.get("created", ""))
+        return read_verified(f, path, lambda: _read_fields(f, path))
+
+
+def _read_fields(f, path: Path) -> dict[str, Any]:
+    values: dict[str, Any] = {}
+    for fd in ARRAY_FIELDS:
+        where, trailing = fd.metadata["path"], fd.metadata["trailing"]
+        if where not in f:
+            if fd.metadata["optional"]:
+                continue
+            raise SphprepError(f"{path} is not a complete scene file: dataset /{where} is missing; {REGENERATE}")
+        ds = f[where]
+        if not isinstance(ds, h5py.Dataset):
+            raise SphprepError(f"{path}: /{where} is not a dataset; {REGENERATE}")
+        data = ds[()]
+        if not isinstance(data, np.ndarray) or data.ndim == 0 or data.shape[1:] != trailing:
+            raise SphprepError(f"{path}: dataset /{where} has shape {np.shape(data)}, expected (n, "
+                               f"{', '.join(map(str, trailing))}); {REGENERATE}")
+        if data.dtype.kind not in "biuf":
+            raise SphprepError(f"{path}: dataset /{where} holds {data.dtype} values, not numbers; {REGENERATE}")
+        values[fd.name] = data.astype(fd.metadata["dtype"])
+    missing = [a for a in ROOT_ATTRS if a not in f.attrs]
+    if missing:
+        raise SphprepError(f"{path} is not a complete scene file: attributes {', '.join(missing)} are missing; "
+                           f"{REGENERATE}")
+    attrs = {a: f.attrs[a] for a in ROOT_ATTRS}
+    version = attr_str(f.attrs.get("sphprep_version", ""))
+    created = attr_str(f.attrs.get("created", ""))
     try:
         h = float(attrs["h"])
         kernel = attr_str(attrs["kernel"])
         values.update(
-            fluid=attr_str(attrs["fluid"]), n_bodies=int(attrs["n_bodies"]),
+            fluid=attr_str(attrs["fluid"]), n_bodies=_count(attrs["n_bodies"]),
             source_name=attr_str(attrs["source_name"]), source_sha256=attr_str(attrs["source_sha256"]),
             signed_volume=float(attrs["signed_volume"]), h=None if np.isnan(h) else h, kernel=kernel or None,
-            tolerances=json.loads(attr_str(attrs["tolerances"])), warnings=json.loads(attr_str(attrs["warnings"])),
-            stats=json.loads(attr_str(attrs["stats"])), fingerprint=attr_str(attrs["fingerprint"]),
+            tolerances=_json(attrs["tolerances"], dict), warnings=_json(attrs["warnings"], list),
+            stats=_json(attrs["stats"], dict), fingerprint=attr_str(attrs["fingerprint"]),
             sphprep_version=version, created=created)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise SphprepError(f"{path} has unreadable scene attributes ({exc}); {REGENERATE}") from None
     check_consistent(values, path)
+    if values.get("facet_deviation") is None:  # written before /facets/deviation existed
+        values["facet_deviation"] = facet_deviation(values["vertices"], values["faces"], values["face_facet"],
+                                                    values["facet_normal"], values["facet_offset"])
     return values
+
+
+def _count(value) -> int:
+    n = int(value)
+    if n != value or n < 0:
+        raise ValueError(f"n_bodies = {value!r}")
+    return n
+
+
+def _json(value, kind: type):
+    out = json.loads(attr_str(value))
+    if not isinstance(out, kind):
+        raise ValueError(f"expected a JSON {kind.__name__}")
+    return out
 
 
 def read_scene(path: str | os.PathLike) -> SceneData:
@@ -208,15 +267,68 @@ def check_consistent(values: dict[str, Any], path: Path) -> None:
              "S": len(values["vertex_index"]), "N": int(offsets[-1]) if len(offsets) else -1}
     sizes["S+1"] = sizes["S"] + 1
     for fd in ARRAY_FIELDS:
+        if values.get(fd.name) is None:  # an optional field the file lacks
+            continue
         n, want = len(values[fd.name]), sizes[fd.metadata["count"]]
         if n != want:
             raise SphprepError(f"{path}: {fd.name} has {n} rows, expected {want}; the file is inconsistent, "
                                f"{REGENERATE}")
     if values["fluid"] not in FLUID_SIDES:
         raise SphprepError(f"{path}: fluid attribute is {values['fluid']!r}, expected 'outside' or 'inside'")
+    check_ranges(values, sizes, path)
     if scene_fingerprint(values["vertices"], values["faces"], values["fluid"]) != values["fingerprint"]:
         raise SphprepError(f"{path}: the mesh does not match its fingerprint (the file was modified or damaged); "
                            f"{REGENERATE}")
+
+
+#: index arrays and the count their entries index into (-1 never allowed)
+INDEX_RANGES = {"faces": "V", "face_facet": "P", "face_body": "B", "open_edges": "V", "edge_facets": "P",
+                "edge_vertices": "V", "vertex_index": "V", "vertex_facets": "P", "vertex_edges": "E"}
+#: float arrays that must hold unit vectors (rows)
+UNIT_FIELDS = ("face_normals", "facet_normal", "vertex_rays")
+
+
+def check_ranges(values: dict[str, Any], sizes: dict[str, int], path: Path) -> None:
+    """Every value lies where the format says it can (a damaged or hand-edited file is refused here)."""
+    def bad(what: str) -> None:
+        raise SphprepError(f"{path}: {what}; the file is damaged, {REGENERATE}")
+
+    for fd in ARRAY_FIELDS:
+        arr = values.get(fd.name)
+        if arr is not None and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            bad(f"{fd.name} holds non-finite values")
+    for name, count in INDEX_RANGES.items():
+        arr = values[name]
+        if arr.size and (arr.min() < 0 or arr.max() >= sizes[count]):
+            bad(f"{name} holds indices outside [0, {sizes[count]})")
+    for name in UNIT_FIELDS:
+        arr = values[name]
+        if arr.size and np.max(np.abs(np.einsum("ij,ij->i", arr, arr) - 1.0)) > 1e-6:
+            bad(f"{name} holds vectors that are not of unit length")
+    offsets = values["vertex_offsets"]
+    if len(offsets) == 0 or offsets[0] != 0 or np.any(np.diff(offsets) < 0):
+        bad("vertex_offsets do not start at 0 and increase")
+    beta = values["edge_beta"]
+    if beta.size and not (beta.min() > 0 and beta.max() < np.pi):
+        bad("edges/beta lies outside (0, pi)")
+    theta = values["edge_theta_deg"]
+    if theta.size and not (theta.min() > 0 and theta.max() < 360):
+        bad("edges/theta_deg lies outside (0, 360)")
+    if values["vertex_type"].size and not np.isin(values["vertex_type"], (0, 1, 2)).all():
+        bad("vertices/type holds codes other than 0, 1, 2")
+    angle = values["vertex_sector_angle"]
+    if angle.size and not (angle.min() > 0 and angle.max() <= 2 * np.pi + 1e-9):
+        bad("vertices/sector_angle lies outside (0, 2 pi]")
+    for name in ("facet_area", "facet_deviation"):
+        arr = values.get(name)
+        if arr is not None and arr.size and arr.min() < 0:
+            bad(f"{name} is negative")
+    if values["h"] is not None:
+        check_h(values["h"], f"{path}: attribute h")
+    if not np.isfinite(values["signed_volume"]):
+        bad("signed_volume is not finite")
+    if values["kernel"] is not None and values["kernel"] not in KERNEL_NAMES:
+        bad(f"kernel attribute {values['kernel']!r} is not one of {', '.join(KERNEL_NAMES)}")
 
 
 SCHEMA_VERSION = SCHEMA_VERSIONS["scene"]

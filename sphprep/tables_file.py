@@ -23,10 +23,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from sphprep.errors import SphprepError, check_h
-from sphprep.h5io import atomic_h5, attr_str, open_h5
+from sphprep.h5io import atomic_h5, attr_str, open_h5, read_verified
 
 #: the kernels a tables file may name (``sphprep.exact.kernels.KERNELS`` defines them)
 KERNEL_NAMES = ("poly6", "cubic", "wendland")
@@ -70,6 +71,9 @@ class TableEntry:
     domain_hi: np.ndarray
     attrs: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
+    #: as read from a file: the dataset's dtype and its ``shape`` attribute (None for baked tables)
+    raw_dtype: Any = None
+    file_shape: Any = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -112,6 +116,10 @@ class Tables:
     left_out: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
     path: str = ""
+    #: bytes each table (with its extra datasets) takes in the file, and the file's size; known once
+    #: the tables were saved or loaded (what the reports print), empty/None before
+    disk_bytes: dict = field(default_factory=dict)
+    file_bytes: int | None = None
 
     # ---- views ---------------------------------------------------------------------------------
     def with_h(self, h: float) -> "Tables":
@@ -122,12 +130,13 @@ class Tables:
         return out
 
     def table_list(self) -> list[dict]:
-        """One JSON-able record per table: name, kind, shape, bytes (as stored, before compression), errors."""
+        """One JSON-able record per table: name, kind, shape, ``bytes`` (in the file, after compression,
+        once saved or loaded; else as in memory), ``memory_bytes`` (uncompressed, in the storage dtype), errors."""
         rows = []
         for name, e in self.entries.items():
-            itemsize = _entry_dtype(e, np.dtype(self.storage_dtype)).itemsize
-            nbytes = e.values.size * itemsize + sum(a.size * itemsize for a in e.extra.values())
-            row = {"name": name, "kind": e.kind, "shape": list(e.shape), "bytes": int(nbytes),
+            nbytes = self._memory_bytes(e)
+            row = {"name": name, "kind": e.kind, "shape": list(e.shape),
+                   "bytes": int(self.disk_bytes.get(name, nbytes)), "memory_bytes": int(nbytes),
                    "max_error": _num(e.attrs.get("max_error")), "rms_error": _num(e.attrs.get("rms_error"))}
             for key in ("beta_deg", "radius", "support", "vertices", "edges", "max_grad_error", "tol_met"):
                 if key in e.attrs:
@@ -136,9 +145,22 @@ class Tables:
             rows.append(row)
         return rows
 
+    def _memory_bytes(self, e: TableEntry) -> int:
+        itemsize = _entry_dtype(e, np.dtype(self.storage_dtype)).itemsize
+        return int(e.values.size * itemsize + sum(a.size * itemsize for a in e.extra.values()))
+
     @property
-    def total_bytes(self) -> int:
-        return int(sum(r["bytes"] for r in self.table_list()))
+    def memory_bytes(self) -> int:
+        """Bytes of the stored arrays uncompressed (what a reader holds in memory)."""
+        return int(sum(self._memory_bytes(e) for e in self.entries.values()))
+
+    #: the in-memory size (kept under its old name for callers that measure memory)
+    total_bytes = memory_bytes
+
+    @property
+    def size_on_disk(self) -> int | None:
+        """The file's size in bytes (None before the tables were saved or loaded)."""
+        return self.file_bytes
 
     def describe(self) -> str:
         """Human-readable multi-line summary (what ``sphprep info`` prints)."""
@@ -159,9 +181,13 @@ class Tables:
             if "radius" in r:
                 extra = f"  radius {r['radius']:.3g} h, support {r.get('support', float('nan')):.3g} h"
             lines.append(f"  {r['name']:<22s} {r['kind']:<6s} {'x'.join(map(str, r['shape'])):>14s} "
-                         f"{r['bytes'] / 1024:9.1f} KiB  max err {r['max_error']:.2e}  rms {r['rms_error']:.2e}"
+                         f"{r['bytes'] / 1024:9.1f} KiB{' on disk' if self.disk_bytes else ''}  max err {r['max_error']:.2e}  rms {r['rms_error']:.2e}"
                          + extra)
-        lines.append(f"  total {self.total_bytes / 1024:.1f} KiB")
+        if self.file_bytes is not None:
+            lines.append(f"  file {self.file_bytes / 1024:.1f} KiB on disk ({self.memory_bytes / 1024:.1f} KiB "
+                         f"uncompressed in memory)")
+        else:
+            lines.append(f"  total {self.memory_bytes / 1024:.1f} KiB uncompressed (not saved yet)")
         for item in self.left_out:
             lines.append(f"  left out: {item}")
         return "\n".join(lines)
@@ -209,6 +235,9 @@ class Tables:
                 g = f.create_group("scene_map")
                 for key, arr in self.scene_map.items():
                     g.create_dataset(key, data=np.asarray(arr))
+        with h5py.File(path, "r") as f:
+            self.disk_bytes = {name: _disk_bytes(f, name) for name in self.entries}
+        self.file_bytes = path.stat().st_size
         return path
 
 
@@ -217,49 +246,64 @@ class Tables:
 # ---------------------------------------------------------------------------------------------
 
 def load_tables(path: str | os.PathLike) -> Tables:
-    """Read a tables file, refusing (one-line SphprepError) anything corrupted, truncated or of another version."""
+    """Read a tables file, refusing (one-line SphprepError) anything corrupted, truncated or of another version.
+
+    Checked: kind and version, completeness, per-dataset SHA-256, the file's content checksum over
+    every dataset and attribute (h5io), shapes and the value ranges of the attributes the lookups use."""
     path = Path(path)
     with open_h5(path, "tables") as f:
-        missing = [a for a in ROOT_ATTRS if a not in f.attrs]
-        if missing:
-            raise SphprepError(f"{path} is not a complete tables file: root attributes {', '.join(missing)} "
-                               "are missing; regenerate it with `sphprep tables`")
-        kernel = attr_str(f.attrs["kernel"])
-        if kernel not in KERNEL_NAMES:
-            raise SphprepError(f"{path} names an unknown kernel {kernel!r}; regenerate it with "
-                               f"`sphprep tables --kernel {KERNEL_NAMES[0]} --h 1 -o {path} --force` "
-                               f"(kernels: {', '.join(KERNEL_NAMES)})")
-        scope = attr_str(f.attrs["scope"])
-        if scope not in REQUIRED:
-            raise SphprepError(f"{path} has unknown table scope {scope!r}; regenerate it with `sphprep tables`")
-        for name in REQUIRED[scope]:
-            if name not in f:
-                raise SphprepError(f"{path} is not a complete {scope} tables file: dataset /{name} is missing; "
-                                   "regenerate it with `sphprep tables`")
-        tol = float(f.attrs["tol"])
-        tables = Tables(
-            kernel=kernel, h=check_h(f.attrs["h"], str(path)), scope=scope, scene_fingerprint=attr_str(f.attrs["scene_fingerprint"]),
-            scene_sha256=attr_str(f.attrs["scene_sha256"]), scene_source_name=attr_str(f.attrs["scene_source_name"]),
-            storage_dtype=attr_str(f.attrs["storage_dtype"]), tol=None if math.isnan(tol) else tol,
-            left_out=list(json.loads(attr_str(f.attrs["left_out"]))),
-            info=json.loads(attr_str(f.attrs.get("info", "{}"))), path=str(path))
-        names = ["plane"]
-        if scope == "generic":
-            names += ["edge", "octant"]
-        for group in ("edges", "vertices"):
-            if group in f:
-                names += [f"{group}/{k}" for k in sorted(f[group].keys()) if "of" not in f[group][k].attrs]
-        for name in names:
-            tables.entries[name] = _read_entry(f, name, path)
-        tables.entries["plane"].extra["slope"] = _read_checked(f, "plane_slope", path)
-        if scope == "scene":
-            if "scene_map" not in f:
-                raise SphprepError(f"{path} is a scene tables file without /scene_map; regenerate it")
-            tables.scene_map = {k: f["scene_map"][k][()] for k in f["scene_map"].keys()}
-            for key in ("edge_slice", "vertex_shape", "vertex_rotation", "vertex_support"):
-                if key not in tables.scene_map:
-                    raise SphprepError(f"{path}: /scene_map/{key} is missing; regenerate the tables")
+        return read_verified(f, path, lambda: _load(f, path))
+
+
+def _load(f, path: Path) -> Tables:
+    missing = [a for a in ROOT_ATTRS if a not in f.attrs]
+    if missing:
+        raise SphprepError(f"{path} is not a complete tables file: root attributes {', '.join(missing)} "
+                           "are missing; regenerate it with `sphprep tables`")
+    kernel = attr_str(f.attrs["kernel"])
+    if kernel not in KERNEL_NAMES:
+        raise SphprepError(f"{path} names an unknown kernel {kernel!r}; regenerate it with "
+                           f"`sphprep tables --kernel {KERNEL_NAMES[0]} --h 1 -o {path} --force` "
+                           f"(kernels: {', '.join(KERNEL_NAMES)})")
+    scope = attr_str(f.attrs["scope"])
+    if scope not in REQUIRED:
+        raise SphprepError(f"{path} has unknown table scope {scope!r}; regenerate it with `sphprep tables`")
+    for name in REQUIRED[scope]:
+        if name not in f:
+            raise SphprepError(f"{path} is not a complete {scope} tables file: dataset /{name} is missing; "
+                               "regenerate it with `sphprep tables`")
+    tol = float(f.attrs["tol"])
+    if not (math.isnan(tol) or (math.isfinite(tol) and tol > 0)):
+        raise SphprepError(f"{path}: attribute tol = {tol!r} is not a positive number; regenerate the tables")
+    storage = attr_str(f.attrs["storage_dtype"])
+    if storage not in ("float64", "float32"):
+        raise SphprepError(f"{path}: storage_dtype {storage!r} is not float64 or float32; regenerate the tables")
+    tables = Tables(
+        kernel=kernel, h=check_h(f.attrs["h"], str(path)), scope=scope, scene_fingerprint=attr_str(f.attrs["scene_fingerprint"]),
+        scene_sha256=attr_str(f.attrs["scene_sha256"]), scene_source_name=attr_str(f.attrs["scene_source_name"]),
+        storage_dtype=storage, tol=None if math.isnan(tol) else tol,
+        left_out=list(json.loads(attr_str(f.attrs["left_out"]))),
+        info=json.loads(attr_str(f.attrs.get("info", "{}"))), path=str(path))
+    names = ["plane"]
+    if scope == "generic":
+        names += ["edge", "octant"]
+    for group in ("edges", "vertices"):
+        if group in f:
+            names += [f"{group}/{k}" for k in sorted(f[group].keys()) if "of" not in f[group][k].attrs]
+    for name in names:
+        tables.entries[name] = _read_entry(f, name, path)
+    tables.entries["plane"].extra["slope"] = _read_checked(f, "plane_slope", path)
+    if scope == "scene":
+        if "scene_map" not in f:
+            raise SphprepError(f"{path} is a scene tables file without /scene_map; regenerate it")
+        tables.scene_map = {k: f["scene_map"][k][()] for k in f["scene_map"].keys()}
+        for key in ("edge_slice", "vertex_shape", "vertex_rotation", "vertex_support"):
+            if key not in tables.scene_map:
+                raise SphprepError(f"{path}: /scene_map/{key} is missing; regenerate the tables")
+    tables.disk_bytes = {name: _disk_bytes(f, name) for name in tables.entries}
+    tables.file_bytes = path.stat().st_size
     _check_entries(tables, path)
+    _check_ranges(tables, path)
     return tables
 
 
@@ -280,6 +324,7 @@ def _read_entry(f, name: str, path: Path) -> TableEntry:
     missing = [a for a in TABLE_ATTRS if a not in ds.attrs]
     if missing:
         raise SphprepError(f"{path}: table /{name} lacks attributes {', '.join(missing)}; regenerate it")
+    raw_dtype = ds.dtype
     values = _read_checked(f, name, path)
     attrs = {}
     for key, val in ds.attrs.items():
@@ -292,6 +337,7 @@ def _read_entry(f, name: str, path: Path) -> TableEntry:
         grid_step=np.asarray(ds.attrs["grid_step"], dtype=np.float64),
         domain_lo=np.asarray(ds.attrs["domain_lo"], dtype=np.float64),
         domain_hi=np.asarray(ds.attrs["domain_hi"], dtype=np.float64), attrs=attrs)
+    entry.raw_dtype, entry.file_shape = raw_dtype, np.asarray(ds.attrs["shape"]) if "shape" in ds.attrs else None
     if entry.kind not in KINDS:
         raise SphprepError(f"{path}: table /{name} has unknown kind {entry.kind!r}; regenerate it")
     if attr_str(ds.attrs["stored"]) != entry.stored:
@@ -328,6 +374,86 @@ def _check_entries(tables: Tables, path: Path) -> None:
         if (np.asarray(m["vertex_rotation"]).shape != (vs.size, 3, 3)
                 or np.asarray(m["vertex_support"]).shape != vs.shape):
             raise SphprepError(f"{path}: /scene_map arrays disagree in size; regenerate the tables")
+
+
+#: expected (kind, number of axes) of each table by where it lives
+_LAYOUT = {"plane": ("plane", 1), "edge": ("edge", 3), "octant": ("vertex", 3), "edges/": ("edge", 2),
+           "vertices/": ("vertex", 3)}
+
+
+def _layout(name: str) -> tuple[str, int]:
+    return _LAYOUT.get(name) or _LAYOUT[name.split("/")[0] + "/"]
+
+
+def _positive(value) -> bool:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return False
+    return math.isfinite(v) and v > 0
+
+
+def _check_ranges(tables: Tables, path: Path) -> None:
+    """The attributes the lookups use lie where the format says (a damaged or hand-edited file is refused)."""
+    def bad(what: str) -> None:
+        raise SphprepError(f"{path}: {what}; the file is damaged, regenerate it with `sphprep tables`")
+
+    for name, e in tables.entries.items():
+        kind, ndim = _layout(name)
+        if e.kind != kind or e.values.ndim != ndim:
+            bad(f"table /{name} is a {e.values.ndim}-D {e.kind} table, expected a {ndim}-D {kind} table")
+        want = np.float64 if kind == "plane" else np.dtype(tables.storage_dtype)
+        for arr in (e.grid_lo, e.grid_step, e.domain_lo, e.domain_hi):
+            if arr.shape != (ndim,) or not np.all(np.isfinite(arr)):
+                bad(f"table /{name} has grid attributes that are not {ndim} finite numbers")
+        if np.any(e.grid_step <= 0):
+            bad(f"table /{name} has a non-positive grid step")
+        if np.any(np.array(e.shape) < (2 if kind == "plane" else 4)):
+            bad(f"table /{name} has too few nodes {e.shape}")
+        grid_hi = e.grid_lo + e.grid_step * (np.array(e.shape) - 1)
+        slack = 1e-9 * np.maximum(1.0, np.abs(grid_hi))
+        if np.any(e.domain_lo >= e.domain_hi) or np.any(e.domain_lo < e.grid_lo - slack) \
+                or np.any(e.domain_hi > grid_hi + slack):
+            bad(f"table /{name} has a domain outside its grid")
+        attr_shape = e.file_shape
+        if attr_shape is not None and tuple(int(n) for n in np.ravel(attr_shape)) != e.shape:
+            bad(f"table /{name} records shape {tuple(np.ravel(attr_shape))} but holds {e.shape}")
+        if e.values.dtype != np.float64 or (e.raw_dtype is not None and e.raw_dtype != want):
+            bad(f"table /{name} is stored as {e.raw_dtype}, expected {np.dtype(want).name}")
+        for key in ("max_error", "rms_error"):
+            v = _num(e.attrs.get(key))
+            if not (math.isnan(v) or (math.isfinite(v) and v >= 0)):
+                bad(f"table /{name} has {key} = {e.attrs.get(key)!r}")
+        if name.startswith("edges/"):
+            beta = _num(e.attrs.get("beta"))
+            if not (0 < beta < math.pi):
+                bad(f"edge slice /{name} has beta = {e.attrs.get('beta')!r}, outside (0, pi)")
+        if name == "octant":
+            for key in ("support_corner", "support_saddle"):
+                if not _positive(e.attrs.get(key)):
+                    bad(f"/octant has {key} = {e.attrs.get(key)!r}, not a positive radius")
+        if name.startswith("vertices/"):
+            for key in ("radius", "support"):
+                if not _positive(e.attrs.get(key)):
+                    bad(f"vertex table /{name} has {key} = {e.attrs.get(key)!r}, not a positive radius")
+            rays, normals = (np.asarray(e.attrs.get(k, np.zeros(0)), dtype=np.float64)
+                             for k in ("rays_local", "normals_local"))
+            if rays.ndim != 2 or rays.shape[1:] != (3,) or rays.shape != normals.shape or len(rays) < 3 \
+                    or not np.all(np.isfinite(rays)) or not np.all(np.isfinite(normals)):
+                bad(f"vertex table /{name} has a malformed cone (rays_local, normals_local)")
+    if tables.scope == "scene":
+        m = tables.scene_map
+        rot = np.asarray(m["vertex_rotation"], dtype=np.float64)
+        sup = np.asarray(m["vertex_support"], dtype=np.float64)
+        if rot.size and (not np.all(np.isfinite(rot))
+                         or np.max(np.abs(np.einsum("sij,skj->sik", rot, rot) - np.eye(3))) > 1e-9
+                         or np.min(np.linalg.det(rot)) < 0):
+            bad("/scene_map/vertex_rotation holds matrices that are not rotations")
+        if sup.size and not (np.all(np.isfinite(sup)) and sup.min() >= 0):
+            bad("/scene_map/vertex_support holds negative or non-finite radii")
+        for key in ("edge_slice", "vertex_shape"):
+            if np.asarray(m[key]).dtype.kind not in "iu":
+                bad(f"/scene_map/{key} does not hold integers")
 
 
 def describe(path: str | os.PathLike) -> str:
@@ -381,6 +507,17 @@ def _filters(data: np.ndarray) -> dict:
     if data.size < COMPRESS_MIN:
         return {}
     return {"compression": "gzip", "compression_opts": 6, "shuffle": True, "chunks": data.shape}
+
+
+def _disk_bytes(f, name: str) -> int:
+    """Bytes a table's dataset and its extra datasets (e.g. /plane_slope) occupy in the file."""
+    total = f[name].id.get_storage_size()
+    parent = f[name].parent
+    for key in parent.keys():
+        obj = parent[key]
+        if isinstance(obj, h5py.Dataset) and attr_str(obj.attrs.get("of", "")) == name:
+            total += obj.id.get_storage_size()
+    return int(total)
 
 
 def _digest(data: np.ndarray) -> str:

@@ -1,0 +1,219 @@
+"""Single-byte corruption of scene and tables files (issue 12): every flipped byte either loads the
+very same data or is refused with a one-line SphprepError, never another exception, never other data.
+
+The files carry a content checksum over every dataset and attribute (sphprep.h5io.content_digest),
+verified on load, and the readers check value ranges; these tests flip bytes at a dense set of
+positions (a stride through the first 700 bytes: sphprep's checksum block and the HDF5 superblock, then
+random positions through the rest) in a small scene file, a small generic and a small
+scene tables file. ``SPHPREP_FLIP_ALL=1`` flips every byte position (slow: minutes).
+"""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+import meshgen
+from sphprep import SphprepError, bake_tables, load_scene, load_tables, prepare_mesh
+from sphprep.h5io import DIGEST_ATTR, content_digest
+from sphprep.scene_file import ARRAY_FIELDS, read_scene
+
+FAST = dict(resolution="plane=16,edge=6x6,octant=6,slice=6,vertex=6", validation=100)
+#: every HEAD_STRIDE-th byte of the first HEAD bytes, then SAMPLE random positions beyond (per file);
+#: a changed file is read in a child process (0.4 s each), which bounds the default sample
+SAMPLE = int(os.environ.get("SPHPREP_FLIP_SAMPLE", "30"))
+HEAD = 700
+HEAD_STRIDE = int(os.environ.get("SPHPREP_FLIP_HEAD_STRIDE", "7"))
+
+
+def _positions(size: int, seed: int) -> np.ndarray:
+    """A stride through the checksum block and the HDF5 superblock, and SAMPLE random positions beyond."""
+    if os.environ.get("SPHPREP_FLIP_ALL"):
+        return np.arange(size)
+    rest = np.arange(HEAD, size)
+    if len(rest) > SAMPLE:
+        rest = np.sort(np.random.default_rng(seed).choice(rest, SAMPLE, replace=False))
+    return np.concatenate([np.arange(0, min(size, HEAD), HEAD_STRIDE), rest])
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a, b = np.asarray(a), np.asarray(b)
+        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return type(a) is type(b) and a == b
+
+
+def _scene_state(s) -> dict:
+    out = {f.name: getattr(s, f.name) for f in ARRAY_FIELDS}
+    out.update(s.other_fields())
+    return out
+
+
+def _tables_state(t) -> dict:
+    out = {k: getattr(t, k) for k in ("kernel", "h", "scope", "scene_fingerprint", "scene_sha256",
+                                      "scene_source_name", "storage_dtype", "tol", "left_out", "info")}
+    for name, e in t.entries.items():
+        out[name] = {"values": e.values, "kind": e.kind, "axes": e.axes, "grid_lo": e.grid_lo,
+                     "grid_step": e.grid_step, "domain_lo": e.domain_lo, "domain_hi": e.domain_hi,
+                     "attrs": e.attrs, "extra": e.extra}
+    out["scene_map"] = t.scene_map
+    return out
+
+
+def _flip_all(path: Path, load, state, positions, tmp: Path) -> dict:
+    """Flip one byte at each position (xor with a position-dependent non-zero mask) and load."""
+    good = path.read_bytes()
+    tally = {"cases": 0, "refused": 0, "identical": 0, "other_exception": [], "wrong_success": [],
+             "multi_line": []}
+    victim = tmp / ("flip" + path.suffix)
+    for pos in positions:
+        data = bytearray(good)
+        data[pos] ^= (1 << (pos % 8)) | 0x80 if pos % 3 else 0xFF
+        victim.write_bytes(bytes(data))
+        tally["cases"] += 1
+        try:
+            loaded = load(victim)
+        except SphprepError as exc:
+            tally["refused"] += 1
+            if "\n" in str(exc):
+                tally["multi_line"].append(int(pos))
+            continue
+        except Exception as exc:  # noqa: BLE001 - what this test is about
+            tally["other_exception"].append((int(pos), f"{type(exc).__name__}: {exc}"[:200]))
+            continue
+        if _same(state(loaded), state(load(path))):
+            tally["identical"] += 1
+        else:
+            tally["wrong_success"].append(int(pos))
+    assert path.read_bytes() == good  # the original is never touched
+    return tally
+
+
+def _check(tally: dict) -> None:
+    assert tally["other_exception"] == [], tally["other_exception"][:5]
+    assert tally["wrong_success"] == [], tally["wrong_success"][:20]
+    assert tally["multi_line"] == []
+    assert tally["refused"] + tally["identical"] == tally["cases"]
+    assert tally["refused"] > 0.5 * tally["cases"]  # most bytes of these small files matter
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("corrupt")
+    scene = prepare_mesh(meshgen.l_prism(), h=0.3, kernel="poly6")
+    scene_path = scene.save(tmp / "l.scene.h5")
+    generic = bake_tables(1.0, storage="float32", **FAST).save(tmp / "generic.h5")
+    scene_tables = bake_tables(0.3, scene=scene_path, **FAST).save(tmp / "scene-tables.h5")
+    return tmp, scene_path, generic, scene_tables
+
+
+def test_files_carry_a_content_checksum_that_matches(files):
+    _, *paths = files
+    for p in paths:
+        with h5py.File(p, "r") as f:
+            assert f.attrs[DIGEST_ATTR] == content_digest(f)
+
+
+def test_flipped_bytes_in_a_scene_file(files, tmp_path):
+    _, scene_path, _, _ = files
+    size = scene_path.stat().st_size
+    tally = _flip_all(scene_path, load_scene, _scene_state, _positions(size, 1), tmp_path)
+    _check(tally)
+    # the runtime's own reader refuses the same way
+    t2 = _flip_all(scene_path, read_scene, _scene_state, _positions(size, 2)[::10], tmp_path)
+    _check(t2)
+
+
+@pytest.mark.parametrize("which", ["generic", "scene"])
+def test_flipped_bytes_in_a_tables_file(files, tmp_path, which):
+    _, _, generic, scene_tables = files
+    path = generic if which == "generic" else scene_tables
+    tally = _flip_all(path, load_tables, _tables_state, _positions(path.stat().st_size, 3), tmp_path)
+    _check(tally)
+
+
+def _edit(path: Path, tmp: Path, edit, reseal: bool) -> Path:
+    out = tmp / f"edited-{path.name}"
+    out.write_bytes(path.read_bytes())
+    with h5py.File(out, "r+") as f:
+        edit(f)
+        if reseal:
+            f.attrs[DIGEST_ATTR] = content_digest(f)
+    return out
+
+
+def test_an_edited_attribute_is_refused_by_the_checksum(files, tmp_path):
+    _, scene_path, _, scene_tables = files
+
+    def beta(f):  # a plausible beta (in range) that is not the one baked: only the checksum sees it
+        f["edges/slice_000"].attrs["beta"] = 1.2
+
+    p = _edit(scene_tables, tmp_path, beta, reseal=False)
+    with pytest.raises(SphprepError, match="content checksum"):
+        load_tables(p)
+    p = _edit(scene_path, tmp_path, lambda f: f.attrs.__setitem__("created", "yesterday"), reseal=False)
+    with pytest.raises(SphprepError, match="content checksum"):
+        load_scene(p)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda f: f["edges/slice_000"].attrs.__setitem__("beta", 9e76), "outside \\(0, pi\\)"),
+    (lambda f: f["edges/slice_000"].attrs.__setitem__("beta", 0.0), "outside \\(0, pi\\)"),
+    (lambda f: f["edges/slice_000"].attrs.__setitem__("grid_step", np.array([0.1, -0.1])), "non-positive grid step"),
+    (lambda f: f["edges/slice_000"].attrs.__setitem__("domain_hi", np.array([1.0, 50.0])), "domain outside"),
+    (lambda f: f["vertices/shape_000"].attrs.__setitem__("radius", float("nan")), "not a positive radius"),
+    (lambda f: f.attrs.__setitem__("h", float("inf")), "support radius h must be a positive length"),
+    (lambda f: f.attrs.__setitem__("tol", -1.0), "tol"),
+    (lambda f: f["edges/slice_000"].attrs.__setitem__("max_error", -3.0), "max_error"),
+    (lambda f: f["scene_map/vertex_rotation"].__setitem__((0, 0, 0), 2.0), "not rotations"),
+    (lambda f: f["scene_map/vertex_support"].__setitem__(0, -1.0), "negative"),
+])
+def test_resealed_tables_with_values_out_of_range_are_refused(files, tmp_path, edit, needle):
+    """Even with a valid checksum (someone re-sealed an edited file) the ranges are checked."""
+    _, _, _, scene_tables = files
+    with pytest.raises(SphprepError, match=needle):
+        load_tables(_edit(scene_tables, tmp_path, edit, reseal=True))
+
+
+def _set(name, index, value):
+    def edit(f):
+        data = f[name][()]
+        data[index] = value
+        del f[name]
+        f[name] = data
+    return edit
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (_set("edges/beta", 0, 4.0), "outside \\(0, pi\\)"),
+    (_set("facets/normal", (0, 0), 7.0), "not of unit length"),
+    (_set("facets/area", 0, np.nan), "non-finite"),
+    (_set("mesh/face_facet", 0, 999), "indices outside"),
+    (_set("vertices/type", 0, 9), "codes other than"),
+    (_set("vertices/offsets", 1, -5), "vertex_offsets"),
+    (_set("facets/deviation", 0, -1.0), "negative"),
+    (lambda f: f.attrs.__setitem__("h", -2.0), "positive length"),
+    (lambda f: f.attrs.__setitem__("n_bodies", 1.5), "unreadable scene attributes"),
+])
+def test_resealed_scenes_with_values_out_of_range_are_refused(files, tmp_path, edit, needle):
+    _, scene_path, _, _ = files
+    with pytest.raises(SphprepError, match=needle):
+        load_scene(_edit(scene_path, tmp_path, edit, reseal=True))
+
+
+def test_a_file_without_checksum_is_refused_with_the_command_that_regenerates_it(files, tmp_path):
+    _, scene_path, generic, _ = files
+    for path, load, cmd in ((scene_path, load_scene, "sphprep mesh"), (generic, load_tables, "sphprep tables")):
+        p = _edit(path, tmp_path, lambda f: f.attrs.__delitem__(DIGEST_ATTR), reseal=False)
+        with pytest.raises(SphprepError, match=f"no content checksum.*`{cmd}`"):
+            load(p)
