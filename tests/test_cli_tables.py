@@ -43,7 +43,9 @@ def test_generic_json_is_one_object_with_the_documented_fields(tmp_path):
         e = tables.entries[row["name"]]
         assert row["shape"] == list(e.shape) and row["max_error"] == e.max_error
         assert isinstance(row["bytes"], int) and row["bytes"] >= e.values.size * 4
-    assert report["total_bytes"] == sum(t["bytes"] for t in report["tables"])
+    # sizes are bytes on disk: the file's size in total, each table's stored (compressed) bytes
+    assert report["total_bytes"] == out.stat().st_size >= sum(t["bytes"] for t in report["tables"])
+    assert report["memory_bytes"] == sum(t["memory_bytes"] for t in report["tables"])
     assert "scene" not in report
     assert res.stderr == ""  # no progress bar when stderr is not a terminal
 

@@ -70,7 +70,59 @@ SUPPORT_ROUND = 0.01
 #: residuals below this everywhere get no table even without ``tol`` (numerically zero)
 LEAVE_OUT_FLOOR = 1e-12
 
+#: scene bakes: the error the grouping of betas and vertex shapes may add to a lookup, as a share of
+#: the tables' error budget (``tol``, or DEFAULT_ERROR_BUDGET: the max error of the default tables,
+#: 3e-7 to 1.1e-6 for the shipped float32 ones)
+GROUPING_SHARE = 0.5
+DEFAULT_ERROR_BUDGET = 1e-6
+
 Progress = Callable[[str, int, int], None]
+
+
+def plane_slope_bound(kernel: str) -> float:
+    """K = max |dS1/du| (units of h): moving a plane by delta h changes any table value by at most K delta.
+
+    Rotating a plane by an angle dbeta about a line within the support moves its points by at most
+    dbeta h, so |dS2/dbeta| <= K as well, and a cone whose planes each turn by at most dphi changes
+    |cone| by at most K dphi times (sum of its sector angles) / (2 pi) (the sectors cover that share
+    of the planes' discs)."""
+    u = np.linspace(-1.0, 1.0, 4001)
+    return float(np.max(np.abs(dS1(u, kernel, 1.0))))
+
+
+def grouping_tolerances(kernel: str, tol: float | None, sector_sum: float = 2 * math.pi) -> dict:
+    """The beta and vertex-shape grouping tolerances of a scene bake, from the tables' error budget.
+
+    ``budget = GROUPING_SHARE * (tol or DEFAULT_ERROR_BUDGET)`` is what grouping may add to a value.
+    An edge looked up in a slice baked at a beta off by at most ``beta_tol`` errs by at most
+    ``K beta_tol`` (:func:`plane_slope_bound`), so ``beta_tol = budget / K``. Vertex cones share a
+    table when their rays and normals (in their own frame) agree within ``shape_tol`` per component,
+    i.e. each plane turns by at most ``sqrt(3) shape_tol``, so ``shape_tol = budget / (sqrt(3) K
+    sector_sum / 2 pi)`` with ``sector_sum`` the largest sum of sector angles of the scene's vertices.
+    """
+    budget = GROUPING_SHARE * (tol if tol is not None else DEFAULT_ERROR_BUDGET)
+    k = plane_slope_bound(kernel)
+    return {"budget": budget, "slope_bound": k, "beta_tol": budget / k,
+            "shape_tol": budget / (math.sqrt(3.0) * k * max(sector_sum, 1e-12) / (2 * math.pi))}
+
+
+def group_betas(beta: np.ndarray, beta_tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(slice of each edge, slice betas): sorted betas are cut into runs no wider than 2 beta_tol and
+    each slice sits at the middle of its run, so every edge is within beta_tol of its slice."""
+    order = np.argsort(beta, kind="stable")
+    sorted_b = beta[order]
+    group = np.zeros(len(beta), dtype=np.int64)
+    lo, g = sorted_b[0], 0
+    mids = []
+    for i, b in enumerate(sorted_b):
+        if b - lo > 2 * beta_tol:
+            mids.append(0.5 * (lo + sorted_b[i - 1]))
+            lo, g = b, g + 1
+        group[i] = g
+    mids.append(0.5 * (lo + sorted_b[-1]))
+    out = np.empty(len(beta), dtype=np.int64)
+    out[order] = group
+    return out, np.asarray(mids)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -527,6 +579,20 @@ def group_vertex_shapes(cones: list, tol: float = 1e-6):
     return shape_of, rotation, [(r, nn, first) for r, nn, _, first in reps]
 
 
+def shape_offset(cones: list, shape_of: np.ndarray, rotation: np.ndarray, reps: list) -> float:
+    """Largest component difference between a vertex's cone (in its shape-local frame, best cyclic
+    shift) and its shape's representative: what the shape grouping approximated."""
+    worst = 0.0
+    for s, (_, rays, normals) in enumerate(cones):
+        k = int(shape_of[s])
+        ref_r, ref_n, _ = reps[k]
+        r, nn = rays @ rotation[s].T, normals @ rotation[s].T
+        best = min(max(np.max(np.abs(np.roll(r, -j, axis=0) - ref_r)), np.max(np.abs(np.roll(nn, -j, axis=0) - ref_n)))
+                   for j in range(len(r))) if len(r) == len(ref_r) else math.inf
+        worst = max(worst, float(best))
+    return worst
+
+
 # ---------------------------------------------------------------------------------------------
 # resolution control
 # ---------------------------------------------------------------------------------------------
@@ -634,8 +700,8 @@ def _load_scene_arg(scene) -> tuple[Any, str]:
 
 def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None = None,
                 resolution=None, storage: str = "float64",
-                validation: int = DEFAULT_VALIDATION, seed: int = 0, beta_tol: float = 1e-9,
-                shape_tol: float = 1e-6, progress: Progress | None = None) -> Tables:
+                validation: int = DEFAULT_VALIDATION, seed: int = 0, beta_tol: float | None = None,
+                shape_tol: float | None = None, progress: Progress | None = None) -> Tables:
     """Bake generic tables (``scene=None``) or the tables one scene needs, validated against exact blocks.
 
     ``h`` is recorded (tables are in units of h). ``scene`` is a Scene or a scene
@@ -660,8 +726,9 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
             raise SphprepError(f"tol must be a positive number, got {tol}")
     if int(validation) < 100:
         raise SphprepError("validation needs at least 100 sample points")
-    if not (beta_tol >= 0 and shape_tol >= 0):
-        raise SphprepError("beta_tol and shape_tol must be >= 0")
+    for name, val in (("beta_tol", beta_tol), ("shape_tol", shape_tol)):
+        if val is not None and not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val >= 0):
+            raise SphprepError(f"{name} must be a finite number >= 0, got {val!r}")
     res = dict(DEFAULT_RESOLUTION)
     res.update(parse_resolution(resolution))
     ctx = _Context(kernel, storage, int(validation), np.random.default_rng(seed), progress)
@@ -730,15 +797,19 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
     n_edges = len(edge_beta)
     edge_slice = np.full(n_edges, -1, dtype=np.int64)
     slice_betas = np.zeros(0)
+    offsets = np.asarray(scene.vertex_offsets)
+    angles = np.asarray(scene.vertex_sector_angle, dtype=np.float64)
+    sector_sum = float(np.max(np.add.reduceat(angles, offsets[:-1]))) if len(offsets) > 1 and len(angles) else 2 * math.pi
+    derived = grouping_tolerances(ctx.kernel, tol, sector_sum)
+    beta_tol = derived["beta_tol"] if beta_tol is None else float(beta_tol)
+    shape_tol = derived["shape_tol"] if shape_tol is None else float(shape_tol)
+    beta_dev = 0.0
     if n_edges == 0:
         notes.append("edge tables: the scene has no shared edges")
     else:
-        order = np.argsort(edge_beta, kind="stable")
-        sorted_b = edge_beta[order]
-        group = np.concatenate([[0], np.cumsum(np.diff(sorted_b) > beta_tol)])
-        counts = np.bincount(group)
-        slice_betas = np.bincount(group, weights=sorted_b) / counts
-        edge_slice[order] = group
+        edge_slice, slice_betas = group_betas(edge_beta, beta_tol)
+        counts = np.bincount(edge_slice, minlength=len(slice_betas))
+        beta_dev = float(np.max(np.abs(edge_beta - slice_betas[edge_slice])))
         slices, res["slice"] = _to_tol("slice", res["slice"],
                                        lambda r: bake_edge_slices(ctx, plane, slice_betas, r, counts), ctx, tol, notes)
         for e in slices:
@@ -751,10 +822,12 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
     vertex_support = np.zeros(n_vertices)
     rotation = np.tile(np.eye(3), (n_vertices, 1, 1))
     shape_info = []
+    shape_dev = 0.0
     if n_vertices == 0:
         notes.append("vertex tables: the scene has no shared vertices")
     else:
         shape_of, rotation, reps = group_vertex_shapes(cones, shape_tol)
+        shape_dev = shape_offset(cones, shape_of, rotation, reps)
         offsets = np.asarray(scene.vertex_offsets)
         vedges = np.asarray(scene.vertex_edges)
         convex_all = np.asarray(scene.edge_convex, dtype=bool)
@@ -811,4 +884,9 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         "vertex_shapes": int(shape_info[0]) if shape_info else 0,
         "vertex_shapes_tabulated": int(sum(k.startswith("vertices/") for k in tables.entries)),
         "vertices_left_out": int(shape_info[1]) if shape_info else 0,
+        "beta_tol": beta_tol, "shape_tol": shape_tol,
+        "grouping_budget": derived["budget"], "slope_bound": derived["slope_bound"],
+        "max_beta_offset": beta_dev,
+        "grouping_error_bound": derived["slope_bound"] * max(
+            beta_dev, shape_dev * math.sqrt(3.0) * sector_sum / (2 * math.pi)),
     }

@@ -70,7 +70,8 @@ def report(tables, output: Path | None, seconds: float) -> dict:
         "storage": tables.storage_dtype,
         "tol": tables.tol,
         "tables": rows,
-        "total_bytes": int(tables.total_bytes),
+        "total_bytes": int(tables.file_bytes if tables.file_bytes is not None else tables.memory_bytes),
+        "memory_bytes": int(tables.memory_bytes),
         "left_out": list(tables.left_out),
         "seconds": round(float(seconds), 3),
         "output": None if output is None else str(output),
@@ -82,6 +83,8 @@ def report(tables, output: Path | None, seconds: float) -> dict:
             "vertex_shapes": int(sc.get("vertex_shapes", 0)),
             "vertex_shapes_tabulated": int(sc.get("vertex_shapes_tabulated", 0)),
             "vertices_left_out": int(sc.get("vertices_left_out", 0)),
+            **{k: _finite(sc[k]) for k in ("beta_tol", "shape_tol", "grouping_budget", "max_beta_offset",
+                                           "grouping_error_bound") if k in sc},
             "fingerprint": tables.scene_fingerprint,
             "sha256": tables.scene_sha256,
         }
@@ -102,11 +105,12 @@ def report(tables, output: Path | None, seconds: float) -> dict:
               help="On-disk dtype of the B-spline coefficients; validation sees the stored precision.")
 @click.option("--validation", type=int, default=None, help="Random off-grid validation points per table.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the validation points.")
-@click.option("--beta-tol", type=float, default=1e-9, show_default=True,
-              help="With --scene: edges whose beta differ by less than this (radians) share one slice.")
-@click.option("--shape-tol", type=float, default=1e-6, show_default=True,
+@click.option("--beta-tol", type=float, default=None,
+              help="With --scene: every edge uses a slice whose beta is within this (radians) of its own "
+                   "[default: derived from the error budget, 0.5 x (TOL or 1e-6) / max|dS1/du|; reported].")
+@click.option("--shape-tol", type=float, default=None,
               help="With --scene: vertices whose cones (rays and normals in their own frame) agree within this "
-                   "share one table; larger values share more (and approximate more).")
+                   "share one table [default: derived from the error budget like --beta-tol; reported].")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Output file (default tables-KERNEL.h5, or SCENE-tables.h5 with --scene).")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")

@@ -23,6 +23,10 @@ from sphprep.scene_file import (FLUID_SIDES, SCHEMA_VERSION, SceneData, read_sce
 from sphprep.tables_file import KERNEL_NAMES
 
 
+#: facets farther than this (units of h) from planar take the runtime's exact path
+#: (sphprep.runtime.model.PLANAR_TOL; prep does not import the runtime)
+PLANAR_TOL = 1e-7
+
 #: h must lie within these multiples of the mesh's bounding-box diagonal: beyond them the support
 #: warnings' sampling and spatial searches overflow or run out of memory, and no SPH resolution fits
 MIN_H_REL, MAX_H_REL = 1e-9, 1e6
@@ -78,11 +82,20 @@ class Scene(SceneData):
             "vertex_type_codes": {name: k for k, name in enumerate(VERTEX_TYPE_NAMES)},
             "signed_volume": float(self.signed_volume),
             "h": self.h,
+            "facet_deviation_max": float(self.facet_deviation.max()) if self.n_facets else 0.0,
+            "facets_exact_path": self.facets_exact_path,
             "tolerances": dict(self.tolerances),
             "source": {"name": self.source_name, "sha256": self.source_sha256},
             "fingerprint": self.fingerprint,
             "warnings": list(self.warnings),
         }
+
+    @property
+    def facets_exact_path(self) -> int | None:
+        """Facets farther than PLANAR_TOL h from planar (the runtime's exact path takes them); None without h."""
+        if self.h is None:
+            return None
+        return int(np.count_nonzero(self.facet_deviation > PLANAR_TOL * self.h))
 
     def report(self) -> str:
         """Short human-readable report: counts, bodies, fluid-angle histogram, warnings."""
@@ -98,7 +111,9 @@ class Scene(SceneData):
             f"and {s['removed_duplicate_faces']} duplicate faces"
             + (f", merged {s['merged_bodies']} overlapping or touching bodies into their union"
                if s["merged_bodies"] else ""),
-            f"facets      {s['facets']}",
+            f"facets      {s['facets']}, largest deviation from planar {s['facet_deviation_max']:.3g}"
+            + (f"; {s['facets_exact_path']} deviate more than {PLANAR_TOL:g} h (the evaluator integrates those "
+               "exactly)" if s["facets_exact_path"] is not None else ""),
             f"edges       {s['shared_edges']['total']} shared ({s['shared_edges']['concave']} concave, "
             f"{s['shared_edges']['convex']} convex)",
             f"vertices    {s['shared_vertices']['total']} shared ({s['shared_vertices']['concave']} concave, "
