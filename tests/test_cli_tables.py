@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 
 import numpy as np
 from click.testing import CliRunner
@@ -47,7 +48,10 @@ def test_generic_json_is_one_object_with_the_documented_fields(tmp_path):
     assert report["total_bytes"] == out.stat().st_size >= sum(t["bytes"] for t in report["tables"])
     assert report["memory_bytes"] == sum(t["memory_bytes"] for t in report["tables"])
     assert "scene" not in report
-    assert res.stderr == ""  # no progress bar when stderr is not a terminal
+    # no bar when stderr is not a terminal: only timestamped progress lines (once the bake runs > 2 s)
+    assert "\r" not in res.stderr
+    assert all(re.match(r"^\d{4}-\d\d-\d\dT\d\d:\d\d:\d\dZ sphprep tables: ", line)
+               for line in res.stderr.splitlines()), res.stderr
 
 
 def test_scene_json_reports_betas_shapes_and_the_scene_file_hash(tmp_path):
@@ -104,7 +108,7 @@ def test_progress_bar_only_on_a_terminal_after_its_delay():
     bar = ProgressBar(enabled=False, stream=quiet, delay=0.0)
     bar("edge table", 10, 10)
     assert quiet.getvalue() == ""
-    pipe = io.StringIO()  # not a terminal
+    pipe = io.StringIO()  # not a terminal: timestamped log lines instead of a bar
     bar = ProgressBar(stream=pipe, delay=0.0)
     bar("edge table", 10, 10)
-    assert pipe.getvalue() == ""
+    assert "\r" not in pipe.getvalue() and "sphprep tables: edge table: 10/10 (100%)" in pipe.getvalue()

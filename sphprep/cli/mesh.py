@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from sphprep.cli import Progress
 from sphprep.h5io import check_writable
 from sphprep.prep.scene import prepare_mesh
 
@@ -27,7 +28,8 @@ from sphprep.prep.scene import prepare_mesh
               help="Refuse bodies that overlap or touch (naming them) instead of replacing them by their union.")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout instead of the report.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
-def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, no_union, as_json, force):
+@click.option("--quiet", is_flag=True, help="No progress lines on stderr.")
+def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, no_union, as_json, force, quiet):
     """Weld, clean, validate and orient the mesh IN, find its facets, shared edges and shared vertices,
     and write the scene file (HDF5; `sphprep info FILE` lists what it holds, the format is
     docs/scene-format.md in the sphprep source repository).
@@ -39,8 +41,12 @@ def command(mesh_file, output, fluid, weld_tol, coplanar_tol, h, allow_open, no_
     """
     out = Path(output) if output else Path.cwd() / (Path(mesh_file).stem + ".scene.h5")
     check_writable(out, force)  # refuse an existing file, a missing or read-only folder before any work
-    scene = prepare_mesh(mesh_file, fluid=fluid, weld_tol=weld_tol, coplanar_tol_deg=coplanar_tol, h=h,
-                         allow_open=allow_open, union=not no_union)
+    progress = Progress("mesh", enabled=not quiet, step_gap=0.0)  # a few coarse steps: a line for each
+    try:
+        scene = prepare_mesh(mesh_file, fluid=fluid, weld_tol=weld_tol, coplanar_tol_deg=coplanar_tol, h=h,
+                             allow_open=allow_open, union=not no_union, progress=progress)
+    finally:
+        progress.close()
     scene.save(out, force=force)
     if as_json:
         click.echo(json.dumps(scene.summary()))

@@ -11,42 +11,15 @@ import click
 
 from sphprep.errors import SphprepError
 from sphprep.bake import DEFAULT_VALIDATION, bake_tables
+from sphprep.cli import Progress
 from sphprep.h5io import check_writable
 
 
-class ProgressBar:
-    """A one-line progress bar on stderr that appears only once a bake has run for ``delay`` seconds.
+class ProgressBar(Progress):
+    """The bake's progress (sphprep.cli.Progress): a bar on a terminal, log lines otherwise."""
 
-    Disabled with ``enabled=False`` (``--quiet``) and whenever stderr is not a terminal.
-    """
-
-    def __init__(self, enabled: bool = True, delay: float = 1.0, stream=None):
-        self.stream = stream if stream is not None else sys.stderr
-        self.enabled = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
-        self.delay = delay
-        self.start = time.monotonic()
-        self.drawn = False
-        self._last = 0.0
-
-    def __call__(self, label: str, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        now = time.monotonic()
-        if now - self.start < self.delay or (now - self._last < 0.1 and done < total):
-            return
-        self._last = now
-        frac = done / total if total else 1.0
-        width = 30
-        bar = "#" * int(round(frac * width))
-        self.stream.write(f"\r{label[:38]:<38s} [{bar:<{width}s}] {100 * frac:5.1f}%  {now - self.start:6.1f}s")
-        self.stream.flush()
-        self.drawn = True
-
-    def close(self) -> None:
-        if self.drawn:
-            self.stream.write("\n")
-            self.stream.flush()
-            self.drawn = False
+    def __init__(self, enabled: bool = True, delay: float = 2.0, stream=None):
+        super().__init__("tables", enabled=enabled, delay=delay, stream=stream)
 
 
 def _finite(x):
@@ -115,7 +88,7 @@ def report(tables, output: Path | None, seconds: float) -> dict:
               help="Output file (default tables-KERNEL.h5, or SCENE-tables.h5 with --scene).")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--quiet", is_flag=True, help="No progress (a bar on a terminal, timestamped log lines on stderr otherwise).")
 def command(h, kernel, scene_path, tol, resolution, storage, validation, seed, beta_tol, shape_tol,
             output, as_json, force, quiet):
     """Bake the plane, edge and vertex tables into HDF5 and report their measured errors.

@@ -151,7 +151,8 @@ def _histogram_lines(theta_deg: np.ndarray, max_rows: int = 12) -> list[str]:
 
 def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
                  coplanar_tol_deg: float | None = None, h: float | None = None,
-                 allow_open: bool = False, kernel: str | None = None, union: bool = True) -> Scene:
+                 allow_open: bool = False, kernel: str | None = None, union: bool = True,
+                 progress=None) -> Scene:
     """Turn a mesh into a boundary Scene (docs/method.md §2).
 
     ``source`` is a file path (any format trimesh reads), a ``trimesh.Trimesh`` or
@@ -163,8 +164,16 @@ def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
     approximately at that support radius; ``kernel`` (optional) is recorded as provenance and
     checked against the tables a Boundary pairs with the scene.  Closed bodies that overlap or
     touch each other are replaced by their union (``union=True``, counted in the summary's
-    ``merged_bodies``) or refused, naming the bodies (``union=False``). Every refusal is a SphprepError.
+    ``merged_bodies``) or refused, naming the bodies (``union=False``). ``progress(label, done, total)``
+    (optional) is called as each step starts and when the last one ends. Every refusal is a SphprepError.
     """
+    steps = ["loading the mesh", "welding, cleaning, orienting", "facets, shared edges and vertices",
+             "support warnings", "vertex cones and pseudo-normals"]
+
+    def step(k: int) -> None:
+        if progress is not None:
+            progress(steps[k] if k < len(steps) else "mesh prepared", k, len(steps))
+
     if fluid not in FLUID_SIDES:
         raise SphprepError(f"fluid must be 'outside' (an obstacle) or 'inside' (a container), not {fluid!r}")
     if coplanar_tol_deg is None:
@@ -176,22 +185,27 @@ def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
         h = check_h(h)
     if kernel is not None and kernel not in KERNEL_NAMES:
         raise SphprepError(f"unknown kernel {kernel!r}; valid kernels: {', '.join(KERNEL_NAMES)}")
+    step(0)
     raw = load_mesh(source)
+    step(1)
     clean = clean_mesh(raw, fluid=fluid, weld_tol=weld_tol, allow_open=allow_open, union=union)
     diag = float(clean.stats["bbox_diagonal"])
     if h is not None and not (MIN_H_REL * diag <= h <= MAX_H_REL * diag):
         raise SphprepError(f"support radius h = {h:g} does not fit this mesh (bounding-box diagonal {diag:g}): give h "
                            f"between {MIN_H_REL:g} and {MAX_H_REL:g} times the diagonal, in the mesh's units")
+    step(2)
     feats = find_features(clean.vertices, clean.faces, clean.topology, coplanar_tol_deg,
                           length_tol=clean.tolerances["weld_tol"])
     warnings = list(clean.warnings) + list(feats.warnings)
     if h is not None:
+        step(3)
         warnings += support_warnings(clean.vertices, clean.faces, feats, clean.open_edges, h)
     tolerances = dict(clean.tolerances)
     tolerances["coplanar_tol_deg"] = coplanar_tol_deg
+    step(4)
     rays = vertex_rays(feats)
     twins, _ = directed_edge_twins(clean.faces, len(clean.vertices))
-    return Scene(
+    scene = Scene(
         vertices=clean.vertices, faces=clean.faces, face_normals=feats.face_normals, face_facet=feats.face_facet,
         face_body=clean.face_body, body_closed=clean.body_closed, body_depth=clean.body_depth,
         open_edges=clean.open_edges.astype(np.int64),
@@ -208,6 +222,8 @@ def prepare_mesh(source, fluid: str = "outside", weld_tol: float | None = None,
         kernel=kernel, tolerances=tolerances,
         warnings=warnings, stats=clean.stats,
         fingerprint=scene_fingerprint(clean.vertices, clean.faces, fluid))
+    step(len(steps))
+    return scene
 
 
 def load_scene(path: str | os.PathLike) -> Scene:
