@@ -17,6 +17,7 @@ from sphprep.h5io import check_writable
 from sphprep.prep.scene import load_scene
 from sphprep.runtime.boundary import path_shares
 from sphprep.tables_file import load_tables
+from sphprep.tools import outofcore
 
 
 def read_particles(path: str, dataset: str | None) -> np.ndarray:
@@ -92,9 +93,23 @@ def write_result(path: Path, gamma: np.ndarray, gradient: np.ndarray | None, for
               help="Also evaluate the exact per-triangle reference and print the error.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON summary object on stdout.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
-def command(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force):
+@click.option("--out-of-core", "out_of_core", is_flag=True,
+              help="Particle files larger than memory: read a chunked .h5 or zarr file block by block on a dask "
+                   "cluster and write -o (.h5 or .zarr) block by block (needs pip install 'sphprep[dask]').")
+@click.option("--chunk", type=int, default=None, metavar="N",
+              help=f"Particles per block with --out-of-core [default: {outofcore.CHUNK}].")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="With --out-of-core: the dask scheduler to run on (e.g. tcp://host:8786) [default: a local "
+                   "cluster of one worker process per core].")
+@click.option("--workers", type=int, default=None, metavar="N",
+              help="With --out-of-core and no --scheduler: worker processes of the local cluster [default: one per core].")
+def command(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force,
+            out_of_core, chunk, scheduler, workers):
     """Evaluate gamma (fluid fraction of each particle's kernel support): Algorithm 1 on the tables,
     or the exact per-triangle integral where the tables cannot serve a particle."""
+    if out_of_core or chunk is not None or scheduler is not None or workers is not None:
+        return _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare,
+                            as_json, force, out_of_core, chunk, scheduler, workers)
     if output:
         check_writable(output, force)
     scene = load_scene(scene_file)
@@ -144,3 +159,35 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
                    f"(reference took {summary['reference_seconds']:.3f} s)")
     if output:
         click.echo(f"wrote {output}")
+
+
+def _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force,
+                 out_of_core, chunk, scheduler, workers):
+    """``sphprep eval --out-of-core``: :func:`sphprep.tools.outofcore.evaluate_file` on a dask cluster."""
+    if not out_of_core:
+        raise SphprepError("--chunk, --scheduler and --workers need --out-of-core")
+    if not output:
+        raise SphprepError("--out-of-core writes its result block by block: name the output with -o OUT.h5 or -o OUT.zarr")
+    if compare:
+        raise SphprepError("--reference needs every particle in memory; drop --out-of-core, or drop --reference")
+    if chunk is not None and chunk < 1:
+        raise SphprepError(f"--chunk must be a positive number of particles, got {chunk}")
+    if workers is not None and (workers < 1 or scheduler is not None):
+        raise SphprepError("--workers takes a positive number, and only without --scheduler")
+    check_writable(output, force)
+    outofcore.open_positions(particles, dataset)  # refuse an unreadable particle file before starting a cluster
+    scene = load_scene(scene_file)
+    tables = load_tables(tables_file) if tables_file else None
+    boundary = boundary_for(scene, tables, h=h, kernel=kernel)
+    summary = outofcore.evaluate_file(boundary, particles, output, chunk=chunk or outofcore.CHUNK, address=scheduler,
+                                      gradient=gradient, progress=True, dataset=dataset, force=force,
+                                      n_workers=workers)
+    summary.update({"h": boundary.h, "kernel": boundary.kernel})
+    if as_json:
+        click.echo(json.dumps(summary))
+        return
+    span = (f"gamma in [{summary['gamma_min']:.6g}, {summary['gamma_max']:.6g}]" if summary["count"] else "no particles")
+    click.echo(f"{summary['count']} particles, h = {summary['h']:g} ({summary['kernel']}): {span}, {summary['blocks']} blocks on "
+               f"{summary['workers']} workers, {summary['seconds']:.3f} s "
+               f"({summary['count'] / max(summary['seconds'], 1e-12):.3g} particles/s)")
+    click.echo(f"wrote {output}")
