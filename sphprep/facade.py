@@ -60,10 +60,14 @@ def boundary_for(scene: Any, tables: Tables | None = None, *, h: float | None = 
     Tables for another kernel or h than the ones asked for are refused. With generic tables,
     particles near a vertex that is not an orthogonal corner or saddle take the exact path
     (docs/method.md §7): exact, slower there; scene tables make more of them table particles.
-    ``threads`` caps numba's thread count for the Boundary's calls.
+    ``threads``: threads per call (default: numba's thread count).
     """
     if h is not None:
         h = check_h(h)
+        scene_h = getattr(scene, "h", None)
+        if scene_h is not None and not np.isclose(h, float(scene_h), rtol=1e-9):
+            raise SphprepError(f"h = {h:g} was asked for, but the scene was prepared for h = {float(scene_h):g}; "
+                               f"drop --h (h=) to use the scene's, or prepare the scene again with --h {h:g}")
     if tables is None:
         hh = h if h is not None else getattr(scene, "h", None)
         if hh is None:

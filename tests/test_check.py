@@ -70,21 +70,11 @@ TEST_CASES = [(name, check.SCOPES) for name in check.QUICK_CASES] + [
     ("valence/apex-3-convex", check.SCOPES),  # generic tables carry no table for this apex: the exact path
     ("placement/box-container", ("generic",)),
 ]
-#: runtime bugs reported to the lead (/tmp/runtime_bugs.md): (case, scope) -> reason
-KNOWN_BUGS = {
-    ("dihedral/knife-1deg", "generic"): "runtime bug 1: exact path off by 0.5 within 1e-12 of a sharp convex edge",
-    ("placement/box-container", "generic"): "runtime bug 2: table path off by 0.5 at distance exactly h from a vertex",
-    ("valence/apex-3-convex", "scene"): "runtime bug 2: table path off by 0.5 at distance exactly h from a vertex",
-}
-
-
 def _params():
     out = []
     for name, scopes in TEST_CASES:
         for scope in scopes:
-            bug = KNOWN_BUGS.get((name, scope))
-            marks = [pytest.mark.xfail(strict=True, reason=bug)] if bug else []
-            out.append(pytest.param(name, (scope,), marks=marks, id=f"{name}[{scope}]"))
+            out.append(pytest.param(name, (scope,), id=f"{name}[{scope}]"))
     return out
 
 

@@ -10,6 +10,7 @@ import click
 import h5py
 import numpy as np
 
+from sphprep.cli import Progress
 from sphprep.errors import SphprepError
 from sphprep.exact import reference
 from sphprep.facade import boundary_for
@@ -47,7 +48,9 @@ def read_particles(path: str, dataset: str | None) -> np.ndarray:
     except (ValueError, OSError) as exc:
         raise SphprepError(f"cannot read particles from {p}: {exc}") from None
     x = np.asarray(x)
-    if x.ndim != 2 or x.shape[1] != 3 or not np.issubdtype(x.dtype, np.number):
+    if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)) or x.dtype == np.bool_:
+        raise SphprepError(f"{p}: particle positions must be real numbers (float32 or float64), got dtype {x.dtype}")
+    if x.ndim != 2 or x.shape[1] != 3:
         raise SphprepError(f"{p}: expected an (N, 3) array of positions, got shape {x.shape}")
     return x
 
@@ -116,8 +119,11 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
     tables = load_tables(tables_file) if tables_file else None
     x = read_particles(particles, dataset)
     boundary = boundary_for(scene, tables, h=h, kernel=kernel)
+    progress = Progress("eval")
     t0 = time.perf_counter()
-    result = boundary.evaluate(x, gradient=gradient, diagnostics=True)
+    result = boundary.evaluate(x, gradient=gradient, diagnostics=True,
+                               progress=lambda done, total: progress("particles", done, total))
+    progress.close()
     seconds = time.perf_counter() - t0
     diag = result.diagnostics
     summary = {
@@ -146,8 +152,8 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
     if as_json:
         click.echo(json.dumps(summary))
         return
-    click.echo(f"{summary['count']} particles, h = {summary['h']:g} ({summary['kernel']}): "
-               f"gamma in [{summary['gamma_min']:.6g}, {summary['gamma_max']:.6g}], "
+    span = (f"gamma in [{summary['gamma_min']:.6g}, {summary['gamma_max']:.6g}]" if len(x) else "no particles")
+    click.echo(f"{summary['count']} particles, h = {summary['h']:g} ({summary['kernel']}): {span}, "
                f"{summary['near_boundary']} near a boundary, {summary['inside_solid']} inside the solid, "
                f"{seconds:.3f} s ({len(x) / max(seconds, 1e-12):.3g} particles/s)")
     click.echo("paths: " + ", ".join(f"{name} {100 * share:.1f}%" for name, share in summary["paths"].items())

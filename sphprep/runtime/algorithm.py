@@ -34,6 +34,11 @@ FAR, TABLE, EXACT = 0, 1, 2
 #: returned instead of a path when ``work.tri`` is too small (n_planes then holds the size needed)
 GROW = -1
 
+#: a feature whose squared distance lies within this relative band of h^2 is "at h": rounding could
+#: count it active in one sum and not in another (the scene's facets and edges against a vertex
+#: cone's sectors and rays), and C_v would not cancel; such particles take the exact path
+AT_H = 1e-9
+
 #: capacity of the per-particle feature lists; a particle that needs more takes the exact path
 CAP = 64
 
@@ -103,7 +108,8 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
               c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv):
     """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``.
 
-    Returns (side value, gradient, some sector active). Mirrors the scene-level sum exactly,
+    Returns (side value, gradient, some sector active, some feature at distance h (to rounding):
+    then nothing else is meaningful and the caller takes the exact path). Mirrors the scene-level sum exactly,
     so that C_v = |cone_v| - core_v cancels the core's jumps (docs/method.md §5). A sector or
     ray that is also an active facet or edge of the scene reuses the scene's table lookup
     (``fac_s1``.., ``edg_s2``..): same value, half the lookups, and an exact cancellation.
@@ -125,12 +131,14 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
         c_ray[k] = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
         c_w[k] = 1.0
         c_lab[k] = k
+        if abs(c_sec[k] - h2) <= AT_H * h2 or abs(c_ray[k] - h2) <= AT_H * h2:
+            return 0.0, 0.0, 0.0, 0.0, True, True  # at h: the caller takes the exact path
         if c_sec[k] < h2:
             n_act += 1
             if c_d[k] < 0.0:
                 behind = True
     if n_act == 0:
-        return 0.0, 0.0, 0.0, 0.0, False
+        return 0.0, 0.0, 0.0, 0.0, False, False
     value = 0.0
     g0 = 0.0
     g1 = 0.0
@@ -235,7 +243,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
             value -= (n_sheets - 1) - s_other
         else:
             value -= s_other
-    return value, g0, g1, g2, True
+    return value, g0, g1, g2, True, False
 
 
 @numba.njit(cache=True, _nrt=False)
@@ -291,12 +299,15 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             best = np.inf
             bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
             V = vertices
+            at_h = False
             for i in range(n_cand):
                 t = tri[i]
                 f = faces[t]
                 d2, region, k, qx, qy, qz = closest_on_triangle9(
                     x0, x1, x2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1], V[f[1], 2],
                     V[f[2], 0], V[f[2], 1], V[f[2], 2])
+                if abs(d2 - h2) <= AT_H * h2:
+                    at_h = True
                 if d2 < h2:
                     kept[n_kept] = t
                     kept_d2[n_kept] = d2
@@ -398,7 +409,10 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                         tt = ((x0 - p0[0]) * ux + (x1 - p0[1]) * uy + (x2 - p0[2]) * uz) / L2 if L2 > 0 else 0.0
                         tt = min(max(tt, 0.0), 1.0)
                         dx, dy, dz = x0 - p0[0] - tt * ux, x1 - p0[1] - tt * uy, x2 - p0[2] - tt * uz
-                        if dx * dx + dy * dy + dz * dz >= h2:
+                        de2 = dx * dx + dy * dy + dz * dz
+                        if abs(de2 - h2) <= AT_H * h2:
+                            at_h = True
+                        if de2 >= h2:
                             continue
                         if ne == ecap:
                             exact = True
@@ -456,7 +470,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     cost += 10.0 + 8.0 * (vertex_offsets[s + 1] - vertex_offsets[s])
                 exact = cost > exact_cost * n_kept
 
-            if exact:
+            if exact or at_h:
                 v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
                 break
@@ -505,7 +519,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             n_res = 0
             for i in range(nv):
                 s = vsel[i]
-                core, c0, c1, c2, active = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets,
+                core, c0, c1, c2, active, ambiguous = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets,
                                                      vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex,
                                                      edge_beta, edge_sin_half, edge_cos_half, edge_slice,
                                                      edge_generic, edge_generic_lo, edge_generic_step,
@@ -513,6 +527,9 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                                                      plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip,
                                                      c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1,
                                                      fac_ds1, edg, ne, edg_s2, edg_gv)
+                if ambiguous:
+                    at_h = True
+                    break
                 if not active:
                     continue
                 cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant,
@@ -526,6 +543,10 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 g1 += v1 - c1
                 g2 += v2 - c2
                 n_res += 1
+            if at_h:  # a cone feature at distance h (to rounding): integrate instead
+                v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
+                break
             if flip:
                 value = 1.0 - value
                 g0, g1, g2 = -g0, -g1, -g2

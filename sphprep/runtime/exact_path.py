@@ -42,7 +42,7 @@ ind(x) and the jump of R_t agree for a point on the face.  A reliably computed s
 overridden: near an edge R_t depends on d / l (l the foot's distance from the edge line), and a
 point of the fluid can lie behind the plane of one of an edge's faces.  A per-triangle side cannot give the limit at a point exactly on an edge or a vertex (the
 limit there depends on the neighbours); :func:`solid_fraction` handles points within
-``tau`` = 1e-11 h + 1e3 eps |x|_inf of the surface itself, as the reference does: the mean of the
+``tau`` = 1e-11 h + 16 eps |x|_inf of the surface itself, as the reference does: the mean of the
 values at x ± eta N (eta = 100 tau, N the angle-weighted pseudo-normal of the nearest features),
 which is the continuous value of gamma' to O(eta^2), whatever ``inside`` says.
 
@@ -694,7 +694,11 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
         nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
         ln = math.sqrt(nx * nx + ny * ny + nz * nz)
         nx, ny, nz = nx / ln, ny / ln, nz / ln
-        # nearest point: face interior, edge interior or a corner
+        # nearest feature: face interior, edge interior or a corner, decided with the tolerance tau:
+        # a point within tau of an edge (a corner) counts as on it for every triangle there, or
+        # the two triangles of an edge could weigh it as face and as edge (a skewed normal that
+        # fails to separate the sides at a sharp edge)
+        tau = math.sqrt(tau2)
         best = np.inf
         kind = 0
         which = 0
@@ -715,16 +719,16 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
                 inside = False
             if q2 < best:
                 best = q2
-                if s <= 0.0:
+                L = math.sqrt(L2)
+                if s * L <= tau:
                     kind, which = 2, c
-                elif s >= 1.0:
+                elif (1.0 - s) * L <= tau:
                     kind, which = 2, d
                 else:
                     kind, which = 1, c
         dn = -(ux[0] * nx + uy[0] * ny + uz[0] * nz)
-        # the face interior only where it is strictly nearer than the boundary: a point on an edge
-        # or a corner passes the (non-strict) inside test too, and must keep the edge/corner weight
-        if inside and dn * dn < best:
+        # the face interior only where the boundary is clearly farther than the plane
+        if inside and math.sqrt(best) - abs(dn) > tau:
             best = dn * dn
             kind = 0
         if best >= tau2:
@@ -750,22 +754,31 @@ def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
     ind = 1.0 if inside else 0.0
     side = -1.0 if inside else 1.0
     R, g0, g1, g2, best = _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side)
-    tau = 1e-11 + 1e3 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
+    tau = 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
     if best >= tau * tau:
         return ind + R, g0, g1, g2
     # on the surface (within rounding): mean of the two sides along the pseudo-normal
     N0, N1, N2 = _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau * tau)
     nn = math.sqrt(N0 * N0 + N1 * N1 + N2 * N2)
     if nn > 0.0:
-        s = 100.0 * tau * h / nn
-        Rp, gp0, gp1, gp2, bp = _sum(x0 + s * N0, x1 + s * N1, x2 + s * N2, ids, n_ids, use_all, V, F,
-                                     cen, crad, h, kid, 1.0)
-        Rm, gm0, gm1, gm2, bm = _sum(x0 - s * N0, x1 - s * N1, x2 - s * N2, ids, n_ids, use_all, V, F,
-                                     cen, crad, h, kid, -1.0)
         clear = (5.0 * tau) ** 2
-        if bp > clear and bm > clear:
-            return 0.5 * (Rp + 1.0 + Rm), 0.5 * (gp0 + gm0), 0.5 * (gp1 + gm1), 0.5 * (gp2 + gm2)
-    # pragma: no cover - a surface folded onto itself within 1e-9 h: the one-sided value
+        # offsets of 100 tau and up: a sharp edge (a knife of 1 degree) needs a longer step along
+        # its bisector before the inner point clears both faces; the mean's error is O(eta^2)
+        eta = 100.0 * tau
+        for _ in range(5):
+            s = eta * h / nn
+            Rp, gp0, gp1, gp2, bp = _sum(x0 + s * N0, x1 + s * N1, x2 + s * N2, ids, n_ids, use_all, V, F,
+                                         cen, crad, h, kid, 1.0)
+            Rm, gm0, gm1, gm2, bm = _sum(x0 - s * N0, x1 - s * N1, x2 - s * N2, ids, n_ids, use_all, V, F,
+                                         cen, crad, h, kid, -1.0)
+            if bp > clear and bm > clear:
+                # near the surface gamma' lies strictly in (0, 1), so the sign of R is the side: an
+                # offset that crossed a second sheet (a knife thinner than the offset) stays right
+                vp = Rp + (1.0 if Rp < 0.0 else 0.0)
+                vm = Rm + (1.0 if Rm < 0.0 else 0.0)
+                return 0.5 * (vp + vm), 0.5 * (gp0 + gm0), 0.5 * (gp1 + gm1), 0.5 * (gp2 + gm2)
+            eta *= 10.0
+    # a surface folded onto itself within 1e-6 h: the one-sided value
     return ind + R, g0, g1, g2
 
 
