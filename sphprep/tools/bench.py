@@ -31,7 +31,7 @@ from sphprep.errors import SphprepError
 from sphprep.exact.reference import Reference
 from sphprep.tools.scenes import prepare
 from sphprep.tools.peers import (Akinci, BoundaryParticles, ExactReference, GridMap, Method, PlanesOnly,
-                    SphprepTables, surface_query)
+                    SphprepTables, SplishSplash, surface_query)
 
 #: The keys every result row has (results.json / results.csv), in column order.
 ROW_KEYS = ("scene", "method", "setting", "max_error", "p99_error", "rms_error", "seconds_per_million",
@@ -170,6 +170,8 @@ def default_methods(quick: bool = False, shared: dict | None = None, heavy: bool
     for frac in ((0.25,) if quick else (0.5, 0.25) + fine):
         for order in (1, 3):
             methods.append(GridMap(frac, order, shared=shared))
+    if not quick:  # SPlisHSPlasH's own maps at its default resolution (sphprep[peers]; else a note says why)
+        methods += [SplishSplash("density"), SplishSplash("volume")]
     return methods
 
 
@@ -344,7 +346,8 @@ PLOT_ERROR_FLOOR = 1e-16
 MARKERS = {"sphprep-scene": ("o", "tab:blue"), "sphprep-generic": ("s", "tab:cyan"),
            "exact-reference": ("*", "black"),
            "planes-only": ("v", "tab:gray"), "boundary-particles": ("^", "tab:red"),
-           "akinci": ("<", "tab:orange"), "grid-map": ("P", "tab:green")}
+           "akinci": ("<", "tab:orange"), "grid-map": ("P", "tab:green"),
+           "splishsplash-density": ("D", "tab:purple"), "splishsplash-volume": ("d", "tab:brown")}
 
 
 def pareto_front(times: np.ndarray, errors: np.ndarray) -> np.ndarray:

@@ -14,7 +14,10 @@ of a particle at x (docs/method.md §1), for the same particles:
   (:class:`Akinci`);
 - ``grid-map``: gamma precomputed with the exact reference on a block-sparse grid over the
   boundary band, trilinear or tricubic (Catmull-Rom) lookup (Koschier & Bender 2017 density maps,
-  SPlisHSPlasH volume maps) (:class:`GridMap`).
+  SPlisHSPlasH volume maps) (:class:`GridMap`);
+- ``splishsplash-density`` / ``splishsplash-volume``: SPlisHSPlasH's own density maps (Koschier &
+  Bender 2017) and volume maps (Bender et al. 2019) through the library, the ``sphprep[peers]``
+  extra (:class:`SplishSplash`).
 
 Also owned here: :class:`SurfaceQuery`, the unsigned distance to the surface (within h) and the
 solid indicator (the nearest surface point's angle-weighted pseudo-normal, Baerentzen & Aanaes
@@ -26,6 +29,12 @@ which every method needs in some form.
 """
 from __future__ import annotations
 
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -43,7 +52,7 @@ from sphprep.scene_file import is_container
 
 #: The method ids of the bench, in report order.
 METHOD_IDS = ("sphprep-scene", "sphprep-generic", "exact-reference", "planes-only",
-              "boundary-particles", "akinci", "grid-map")
+              "boundary-particles", "akinci", "grid-map", "splishsplash-density", "splishsplash-volume")
 
 #: Query chunks are sized so that about this many (point, item) pairs are formed at once.
 PAIR_BUDGET = 2_000_000
@@ -543,3 +552,78 @@ class GridMap(Method):
 
     def memory_bytes(self):
         return int(self.values.nbytes + self.table.nbytes)
+
+
+# ---- SPlisHSPlasH's maps, through the library ---------------------------------------------
+#: where the system's libGLdispatch usually is (the wheel's own copy segfaults at import here)
+GL_DISPATCH = ("/usr/lib/x86_64-linux-gnu/libGLdispatch.so.0", "/usr/lib64/libGLdispatch.so.0",
+               "/usr/lib/libGLdispatch.so.0")
+PEERS_HINT = "pip install 'sphprep[peers]'"
+
+
+class SplishSplash(Method):
+    """SPlisHSPlasH's boundary maps through the real library (``pysplishsplash``, the optional
+    ``sphprep[peers]`` extra): Koschier & Bender 2017 density maps (``kind="density"``) or Bender et al.
+    2019 volume maps (``kind="volume"``), on a cubic Lagrange grid (Discregrid) of ``resolution``^3
+    cells over the mesh's bounding box grown by 8 h (None: the library's default).
+
+    Each call runs :mod:`sphprep.tools.splishsplash_worker` in a child process with the system
+    libGLdispatch preloaded; ``setup`` builds the map (its time is the set-up time, the map file's
+    size the memory) and every ``gamma`` call loads it from the worker's cache and reads the boundary
+    term of the simulator for each point (see the worker), gamma = 1 - that term, unclipped (as the
+    simulator adds it to the density). The map holds a smoothed indicator of the signed distance
+    phi, not the solid: 0.8 times the integral over the support of (1 - 5 phi / h) W where phi < h / 5
+    (density maps; more than 1 inside the solid), and the simulator reads it only for 0.1 r < phi < h
+    (density maps) or 0 < phi < h (volume maps), r = h/4 the particle radius (as in SPlisHSPlasH). Wall time of ``gamma`` includes the child process and the map load;
+    ``info["library_query_us"]`` is one library map lookup per point, timed inside the worker.
+    """
+
+    def __init__(self, kind: str = "density", resolution: int | None = None):
+        if kind not in ("density", "volume"):
+            raise SphprepError(f"SPlisHSPlasH map kind must be 'density' or 'volume', not {kind!r}")
+        self.method = f"splishsplash-{kind}"
+        self.kind, self.resolution = kind, resolution
+        super().__init__(f"{resolution}^3" if resolution else "default res")
+
+    def _run(self, points=None) -> dict:
+        req = {"method": 1 if self.kind == "density" else 2, "resolution": self.resolution, "h": self.h,
+               "kernel": self.kernel, "mesh": os.path.join(self.folder.name, "mesh.obj"), "points": None}
+        if points is not None:
+            req["points"] = os.path.join(self.folder.name, "points.npy")
+            np.save(req["points"], points)
+        with open(os.path.join(self.folder.name, "request.json"), "w") as fh:
+            json.dump(req, fh)
+        env = dict(os.environ)
+        gl = next((p for p in GL_DISPATCH if os.path.exists(p)), None)
+        if gl:
+            env["LD_PRELOAD"] = " ".join(x for x in (env.get("LD_PRELOAD"), gl) if x)
+        out = subprocess.run([sys.executable, "-m", "sphprep.tools.splishsplash_worker", self.folder.name],
+                             capture_output=True, text=True, env=env)
+        if out.returncode != 0:
+            tail = " | ".join((out.stderr or out.stdout).strip().splitlines()[-3:])
+            raise SphprepError(f"the SPlisHSPlasH worker failed (exit {out.returncode}"
+                               f"{', a crash at import' if out.returncode < 0 else ''}): {tail}")
+        with np.load(os.path.join(self.folder.name, "result.npz")) as r:
+            return {k: r[k] for k in r.files}
+
+    def setup(self, scene, h, kernel):
+        if importlib.util.find_spec("pysplishsplash") is None:
+            raise ImportError(f"pysplishsplash is not installed; install the peers extra: {PEERS_HINT}")
+        self.h, self.kernel = float(h), str(kernel)
+        self.folder = tempfile.TemporaryDirectory(prefix="sphprep-splishsplash-")
+        V, F = np.asarray(scene.vertices, float), np.asarray(scene.faces, np.int64)
+        with open(f"{self.folder.name}/mesh.obj", "w") as fh:  # the scene's normals point out of the solid
+            fh.writelines(f"v {a:.17g} {b:.17g} {c:.17g}\n" for a, b, c in V)
+            fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+        built = self._run()
+        self.setup_seconds = float(built["build_seconds"])
+        self.map_bytes = int(built["map_bytes"])
+        self.info = {"kernel_id": int(built["kernel_id"]), "support": float(built["support_radius"])}
+
+    def gamma(self, points):
+        r = self._run(_points(points))
+        self.info["library_query_us"] = round(float(r["query_seconds_per_point"]) * 1e6, 3)
+        return 1.0 - r["gamma_solid"]
+
+    def memory_bytes(self):
+        return self.map_bytes
