@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from sphprep.exact import reference
+from sphprep.tools import scenes
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from independent import ray_cast_solid, rotation, s1_closed_form  # noqa: E402
@@ -34,11 +35,8 @@ MESHES = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 # ---- geometry helpers (self-contained) ----------------------------------------------------
 def box(lo, hi):
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    v = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
-    v = lo + v * (hi - lo)
-    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
-    f = [(q[0], q[k], q[k + 1]) for q in quads for k in (1, 2)]
-    return v, np.array(f, np.int64)
+    m = scenes.box(tuple(hi - lo), tuple(0.5 * (lo + hi)))
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
 
 
 def near_surface(V, F, h, n, seed):

@@ -2,74 +2,27 @@
 
 Every generator returns ``(vertices (V,3) float64, faces (F,3) int64)`` of a
 closed triangle mesh wound with normals pointing OUT of the enclosed volume
-(an obstacle's fluid normals).  Other test modules may import these.
+(an obstacle's fluid normals).  Other test modules may import these. The box and prism
+builders are the project's own (``sphprep.tools.scenes``), returned as arrays.
 """
 from __future__ import annotations
 
 import numpy as np
 
-
-def _fan_polygon(indices):
-    """Triangles of a convex polygon given in counter-clockwise order (seen from its outward normal)."""
-    return [(indices[0], indices[k], indices[k + 1]) for k in range(1, len(indices) - 1)]
+from sphprep.tools import scenes
 
 
 def box(lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 1.0)):
-    """Axis-aligned box, 8 vertices and 12 triangles."""
+    """Axis-aligned box, 8 vertices (index = x + 2y + 4z) and 12 triangles (tools.scenes.box)."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    v = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)  # index = x + 2y + 4z
-    v = lo + v * (hi - lo)
-    quads = [
-        (0, 2, 3, 1),  # z = lo, normal -z
-        (4, 5, 7, 6),  # z = hi, +z
-        (0, 1, 5, 4),  # y = lo, -y
-        (2, 6, 7, 3),  # y = hi, +y
-        (0, 4, 6, 2),  # x = lo, -x
-        (1, 3, 7, 5),  # x = hi, +x
-    ]
-    f = [t for q in quads for t in _fan_polygon(q)]
-    return v, np.array(f, dtype=np.int64)
+    m = scenes.box(tuple(hi - lo), tuple(0.5 * (lo + hi)))
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
 
 
 def prism(polygon_xy, height=1.0):
-    """Right prism over a simple polygon given counter-clockwise in the xy plane (z from 0 to height).
-
-    Caps are triangulated by ear clipping, so non-convex polygons (an L) work.
-    """
-    p = np.asarray(polygon_xy, float)
-    n = len(p)
-    v = np.vstack([np.column_stack([p, np.zeros(n)]), np.column_stack([p, np.full(n, height)])])
-    cap = _ear_clip(p)
-    f = [(c, b, a) for a, b, c in cap]  # bottom, normal -z
-    f += [(a + n, b + n, c + n) for a, b, c in cap]  # top, +z
-    for i in range(n):
-        j = (i + 1) % n
-        f += [(i, j, j + n), (i, j + n, i + n)]
-    return v, np.array(f, dtype=np.int64)
-
-
-def _ear_clip(p):
-    idx = list(range(len(p)))
-    tris = []
-
-    def cross(o, a, b):
-        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-
-    while len(idx) > 3:
-        for k in range(len(idx)):
-            a, b, c = idx[k - 1], idx[k], idx[(k + 1) % len(idx)]
-            if cross(p[a], p[b], p[c]) <= 0:
-                continue
-            inside = any(cross(p[a], p[b], p[q]) >= 0 and cross(p[b], p[c], p[q]) >= 0 and cross(p[c], p[a], p[q]) >= 0
-                         for q in idx if q not in (a, b, c))
-            if not inside:
-                tris.append((a, b, c))
-                idx.pop(k)
-                break
-        else:  # pragma: no cover - only for invalid polygons
-            raise ValueError("polygon is not simple")
-    tris.append(tuple(idx))
-    return tris
+    """Right prism over a simple polygon given counter-clockwise in the xy plane (z from 0 to height);
+    caps by ear clipping (tools.scenes.prism_arrays), so non-convex polygons (an L) work."""
+    return scenes.prism_arrays(polygon_xy, height)
 
 
 def l_prism(height=1.0):

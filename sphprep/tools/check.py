@@ -49,7 +49,7 @@ from sphprep.facade import boundary_for, default_tables
 from sphprep.geometry import wedge_distances
 from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.boundary import path_shares
-from sphprep.tools.scenes import box, l_prism
+from sphprep.tools.scenes import box, l_prism, prism_arrays as prism_mesh, triangulate_polygon
 
 #: accuracy gate: measured error <= ERROR_FACTOR x the tables' recorded max error (+ rounding)
 ERROR_FACTOR = 3.0
@@ -68,63 +68,6 @@ _EPS = np.finfo(np.float64).eps
 # ---------------------------------------------------------------------------------------------
 # geometry helpers (units of h unless said otherwise)
 # ---------------------------------------------------------------------------------------------
-
-def _cross2(a, b):
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
-def triangulate_polygon(poly) -> list[tuple[int, int, int]]:
-    """Triangles of a simple counter-clockwise polygon by ear clipping; of the valid ears the one
-    with the largest smallest angle is cut first, so nearly collinear vertices do not end up in
-    needless slivers."""
-    P = np.asarray(poly, float)
-    idx = list(range(len(P)))
-    if len(P) < 3 or 0.5 * _cross2(P, np.roll(P, -1, 0)).sum() <= 0:
-        raise SphprepError("internal: a case polygon is not counter-clockwise")
-    tris = []
-    while len(idx) > 3:
-        m = len(idx)
-        best = None
-        for k in range(m):
-            i, j, l = idx[k - 1], idx[k], idx[(k + 1) % m]
-            a, b, c = P[i], P[j], P[l]
-            if _cross2(b - a, c - b) <= 0:
-                continue  # reflex (or straight) corner: not an ear
-            others = [q for q in idx if q not in (i, j, l)]
-            if others:
-                Q = P[others]
-                s1, s2, s3 = _cross2(b - a, Q - a), _cross2(c - b, Q - b), _cross2(a - c, Q - c)
-                if np.any((s1 >= 0) & (s2 >= 0) & (s3 >= 0)):
-                    continue
-            sides = [b - a, c - b, a - c]
-            ang = []
-            for u, v in ((sides[0], -sides[2]), (sides[1], -sides[0]), (sides[2], -sides[1])):
-                ang.append(math.atan2(abs(float(_cross2(u, v))), float(np.dot(u, v))))
-            q = min(ang)
-            if best is None or q > best[0]:
-                best = (q, k, (i, j, l))
-        if best is None:
-            raise SphprepError("internal: a case polygon could not be triangulated (not simple?)")
-        tris.append(best[2])
-        idx.pop(best[1])
-    tris.append(tuple(idx))
-    return tris
-
-
-def prism_mesh(poly, length: float) -> tuple[np.ndarray, np.ndarray]:
-    """Closed right prism over a simple counter-clockwise polygon (xy), z from 0 to ``length``,
-    normals out of the solid; caps by ear clipping."""
-    P = np.asarray(poly, float)
-    n = len(P)
-    V = np.vstack([np.column_stack([P, np.zeros(n)]), np.column_stack([P, np.full(n, float(length))])])
-    faces = []
-    for a, b, c in triangulate_polygon(P):
-        faces += [(a, c, b), (a + n, b + n, c + n)]
-    for i in range(n):
-        j = (i + 1) % n
-        faces += [(i, j, j + n), (i, j + n, i + n)]
-    return V, np.asarray(faces, np.int64)
-
 
 def hull_mesh(points) -> tuple[np.ndarray, np.ndarray]:
     """Convex hull of ``points`` as a closed mesh with outward normals."""

@@ -10,6 +10,7 @@ diagonal is ``REAL_MESH_DIAGONAL_H`` support radii, so every scene runs at one h
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,21 +65,66 @@ def box(size=(1.0, 1.0, 1.0), center=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
     return _trimesh(c + corners * half, faces)
 
 
-def prism(polygon_xy, height: float) -> trimesh.Trimesh:
-    """Right prism (z from 0 to height) over a counter-clockwise polygon that is star-shaped from its
-    first vertex (its caps are fans from that vertex), normals outward."""
-    p = np.asarray(polygon_xy, float)
-    n = len(p)
-    fan = [(0, k, k + 1) for k in range(1, n - 1)]
-    e1, e2 = p[[k for _, k, _ in fan]] - p[0], p[[k for _, _, k in fan]] - p[0]
-    if np.any(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0] <= 0):
-        raise SphprepError("prism polygon must be counter-clockwise and star-shaped from its first vertex")
-    v = np.vstack([np.column_stack([p, np.zeros(n)]), np.column_stack([p, np.full(n, float(height))])])
-    faces = [(a, c, b) for a, b, c in fan] + [(a + n, b + n, c + n) for a, b, c in fan]
+def _cross2(a, b):
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def triangulate_polygon(poly) -> list[tuple[int, int, int]]:
+    """Triangles of a simple counter-clockwise polygon by ear clipping; of the valid ears the one
+    with the largest smallest angle is cut first, so nearly collinear vertices do not end up in
+    needless slivers."""
+    P = np.asarray(poly, float)
+    idx = list(range(len(P)))
+    if len(P) < 3 or 0.5 * _cross2(P, np.roll(P, -1, 0)).sum() <= 0:
+        raise SphprepError("internal: a prism polygon is not counter-clockwise")
+    tris = []
+    while len(idx) > 3:
+        m = len(idx)
+        best = None
+        for k in range(m):
+            i, j, l = idx[k - 1], idx[k], idx[(k + 1) % m]
+            a, b, c = P[i], P[j], P[l]
+            if _cross2(b - a, c - b) <= 0:
+                continue  # reflex (or straight) corner: not an ear
+            others = [q for q in idx if q not in (i, j, l)]
+            if others:
+                Q = P[others]
+                s1, s2, s3 = _cross2(b - a, Q - a), _cross2(c - b, Q - b), _cross2(a - c, Q - c)
+                if np.any((s1 >= 0) & (s2 >= 0) & (s3 >= 0)):
+                    continue
+            sides = [b - a, c - b, a - c]
+            ang = []
+            for u, v in ((sides[0], -sides[2]), (sides[1], -sides[0]), (sides[2], -sides[1])):
+                ang.append(math.atan2(abs(float(_cross2(u, v))), float(np.dot(u, v))))
+            q = min(ang)
+            if best is None or q > best[0]:
+                best = (q, k, (i, j, l))
+        if best is None:
+            raise SphprepError("internal: a prism polygon could not be triangulated (not simple?)")
+        tris.append(best[2])
+        idx.pop(best[1])
+    tris.append(tuple(idx))
+    return tris
+
+
+def prism_arrays(poly, length: float) -> tuple[np.ndarray, np.ndarray]:
+    """Closed right prism over a simple counter-clockwise polygon (xy), z from 0 to ``length``,
+    normals out of the solid; caps by ear clipping."""
+    P = np.asarray(poly, float)
+    n = len(P)
+    V = np.vstack([np.column_stack([P, np.zeros(n)]), np.column_stack([P, np.full(n, float(length))])])
+    faces = []
+    for a, b, c in triangulate_polygon(P):
+        faces += [(a, c, b), (a + n, b + n, c + n)]
     for i in range(n):
         j = (i + 1) % n
         faces += [(i, j, j + n), (i, j + n, i + n)]
-    return _trimesh(v, faces)
+    return V, np.asarray(faces, np.int64)
+
+
+def prism(polygon_xy, height: float) -> trimesh.Trimesh:
+    """Right prism (z from 0 to height) over a simple counter-clockwise polygon, normals outward."""
+    return _trimesh(*prism_arrays(polygon_xy, height))
 
 
 def l_prism(arm: float, length: float, height: float) -> trimesh.Trimesh:
