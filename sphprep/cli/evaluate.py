@@ -120,6 +120,10 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
     x = read_particles(particles, dataset)
     boundary = boundary_for(scene, tables, h=h, kernel=kernel)
     progress = Progress("eval")
+    # the first call compiles the runtime (numba; cached on disk afterwards): timed on its own
+    t0 = time.perf_counter()
+    boundary.evaluate(x[:1], gradient=gradient, diagnostics=True)
+    warmup = time.perf_counter() - t0
     t0 = time.perf_counter()
     result = boundary.evaluate(x, gradient=gradient, diagnostics=True,
                                progress=lambda done, total: progress("particles", done, total))
@@ -134,6 +138,7 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
         "inside_solid": int(np.count_nonzero(diag["inside"])),
         "paths": path_shares(diag["path"]),
         "seconds": seconds,
+        "first_call_seconds": warmup,
         "h": boundary.h,
         "kernel": boundary.kernel,
         "vertices_without_table": boundary.vertices_without_table,
@@ -155,7 +160,8 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
     span = (f"gamma in [{summary['gamma_min']:.6g}, {summary['gamma_max']:.6g}]" if len(x) else "no particles")
     click.echo(f"{summary['count']} particles, h = {summary['h']:g} ({summary['kernel']}): {span}, "
                f"{summary['near_boundary']} near a boundary, {summary['inside_solid']} inside the solid, "
-               f"{seconds:.3f} s ({len(x) / max(seconds, 1e-12):.3g} particles/s)")
+               f"{seconds:.3f} s ({len(x) / max(seconds, 1e-12):.3g} particles/s; the first call, which "
+               f"compiles the runtime when its cache is cold, took {warmup:.2f} s)")
     click.echo("paths: " + ", ".join(f"{name} {100 * share:.1f}%" for name, share in summary["paths"].items())
                + f" ({summary['vertices_without_table']} vertices without a table, "
                f"{summary['facets_exact']} non-planar facets)")
