@@ -765,7 +765,7 @@ def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
         # offsets of 100 tau and up: a sharp edge (a knife of 1 degree) needs a longer step along
         # its bisector before the inner point clears both faces; the mean's error is O(eta^2)
         eta = 100.0 * tau
-        for _ in range(5):
+        for _ in range(9):
             s = eta * h / nn
             Rp, gp0, gp1, gp2, bp = _sum(x0 + s * N0, x1 + s * N1, x2 + s * N2, ids, n_ids, use_all, V, F,
                                          cen, crad, h, kid, 1.0)
@@ -778,7 +778,7 @@ def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
                 vm = Rm + (1.0 if Rm < 0.0 else 0.0)
                 return 0.5 * (vp + vm), 0.5 * (gp0 + gm0), 0.5 * (gp1 + gm1), 0.5 * (gp2 + gm2)
             eta *= 10.0
-    # a surface folded onto itself within 1e-6 h: the one-sided value
+    # a surface folded onto itself within 1e-4 h: the one-sided value
     return ind + R, g0, g1, g2
 
 
