@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from .table_blocks import NO_TABLE, cone, edge, plane
-from .bvh import STACK, _inside9, ball_items, nearest_face
+from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import _ray2, closest_on_triangle9
 from .farfield import cell_state
 from .exact_path import solid_fraction9
@@ -246,6 +246,47 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
     return value, g0, g1, g2, True, False
 
 
+@numba.njit(cache=True)
+def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, vertex_position,
+                      vertex_reach, vertex_kind, x0, x1, x2, out, stack):
+    """The shared vertices whose reach contains x, into ``out``; -1 as soon as one of them has no
+    table (the particle takes the exact path: on a curved mesh that is the first one found) or
+    ``out`` is full. A traversal of the vertex BVH, whose boxes are the vertices' reach."""
+    m = node_lo.shape[0]
+    if m == 0:
+        return 0
+    cap = out.shape[0]
+    stack[0] = 0
+    sp = 1
+    cnt = 0
+    while sp > 0:
+        sp -= 1
+        node = stack[sp]
+        if _box_d2(node_lo, node_hi, node, x0, x1, x2) > 0.0:
+            continue
+        c = node_count[node]
+        if c > 0:
+            f = node_first[node]
+            for q in range(f, f + c):
+                if _box_d2(item_lo, item_hi, q, x0, x1, x2) > 0.0:
+                    continue
+                s = order[q]
+                dx = x0 - vertex_position[s, 0]
+                dy = x1 - vertex_position[s, 1]
+                dz = x2 - vertex_position[s, 2]
+                if dx * dx + dy * dy + dz * dz >= vertex_reach[s] ** 2:
+                    continue
+                if vertex_kind[s] == NO_TABLE or cnt == cap:
+                    return -1
+                out[cnt] = s
+                cnt += 1
+        else:
+            stack[sp] = node_first[node]
+            stack[sp + 1] = node + 1
+            sp += 2
+    return cnt
+
+
 @numba.njit(cache=True, _nrt=False)
 def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
                    vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
@@ -341,24 +382,12 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             exact = False
             nf = 0
             ne = 0
-            if True:
-                n_vc = ball_items(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
-                                  vtx_item_hi, vtx_order, x0, x1, x2, 1e-9 * h, verts, stack)
-                if n_vc > verts.shape[0]:
-                    exact = True
-                else:
-                    for i in range(n_vc):
-                        s = verts[i]
-                        dx = x0 - vertex_position[s, 0]
-                        dy = x1 - vertex_position[s, 1]
-                        dz = x2 - vertex_position[s, 2]
-                        if dx * dx + dy * dy + dz * dz >= vertex_reach[s] ** 2:
-                            continue
-                        if vertex_kind[s] == NO_TABLE:
-                            exact = True
-                            break
-                        vsel[nv] = s
-                        nv += 1
+            nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
+                                   vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1, x2,
+                                   vsel, stack)
+            if nv < 0:
+                exact = True
+                nv = 0
             # active facets, each with its nearest triangle distance
             cap = fac.shape[0]
             for i in range(n_kept if not exact else 0):
