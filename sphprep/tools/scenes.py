@@ -23,7 +23,7 @@ from sphprep.prep.scene import prepare_mesh
 #: Real meshes are scaled so that their bounding-box diagonal is this many h.
 REAL_MESH_DIAGONAL_H = 25.0
 #: Where the real meshes live, relative to the repository (``../shared/meshes``).
-DEFAULT_MESH_DIR = Path(__file__).resolve().parents[2] / "shared" / "meshes"
+DEFAULT_MESH_DIR = Path(__file__).resolve().parents[3] / "shared" / "meshes"  # sphprep/tools/ -> repo -> ..
 #: Real meshes of the standard set: scene name -> file name in the mesh folder.
 REAL_MESHES = {"fandisk": "fandisk.obj", "bunny": "bunny.off"}
 
