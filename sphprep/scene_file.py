@@ -148,9 +148,14 @@ def scene_fingerprint(vertices: np.ndarray, faces: np.ndarray, fluid: str) -> st
     return digest.hexdigest()
 
 
+#: facets farther than this (units of h) from their plane take the runtime's exact path: an offset
+#: delta moves S1 by up to ~1.7 delta/h, so 1e-7 h keeps that below the tables' error
+PLANAR_TOL = 1e-7
+
+
 def facet_deviation(vertices, faces, face_facet, facet_normal, facet_offset) -> np.ndarray:
     """(P,) largest ``|n . v - offset|`` over the vertices of each facet's faces (world units): how far
-    the facet is from planar. The runtime computes the same to send facets beyond 1e-7 h to its exact path."""
+    the facet is from planar. The runtime sends facets beyond PLANAR_TOL h to its exact path."""
     V = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
     F = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     ff = np.asarray(face_facet, dtype=np.int64).reshape(-1)

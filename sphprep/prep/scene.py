@@ -18,14 +18,9 @@ from sphprep.geometry import (angle_weighted_normals, directed_edge_twins, edge_
                               vertex_rays, vertex_sector_angles)
 from sphprep.prep.features import DEFAULT_COPLANAR_TOL_DEG, VERTEX_TYPE_NAMES, find_features, support_warnings
 from sphprep.prep.mesh import clean_mesh, load_mesh
-from sphprep.scene_file import (FLUID_SIDES, SCHEMA_VERSION, SceneData, read_scene_fields, scene_fingerprint,
-                                write_scene)
+from sphprep.scene_file import (FLUID_SIDES, PLANAR_TOL, SCHEMA_VERSION, SceneData, read_scene_fields,
+                                scene_fingerprint, write_scene)
 from sphprep.tables_file import KERNEL_NAMES
-
-
-#: facets farther than this (units of h) from planar take the runtime's exact path
-#: (sphprep.runtime.model.PLANAR_TOL; prep does not import the runtime)
-PLANAR_TOL = 1e-7
 
 #: h must lie within these multiples of the mesh's bounding-box diagonal: beyond them the support
 #: warnings' sampling and spatial searches overflow or run out of memory, and no SPH resolution fits

@@ -13,16 +13,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import SphprepError
+from ..scene_file import PLANAR_TOL, facet_deviation
 from .table_blocks import NO_TABLE, OCTANT, SHAPE
 from .bvh import BVH, build_bvh, triangle_boxes
+from .exact_path import KERNEL_IDS
 from .farfield import FAR_FLUID, FAR_SOLID, far_field
-
-#: kernel name -> the id the compiled exact path uses
-KERNEL_IDS = {"poly6": 0, "cubic": 1, "wendland": 2}
-
-#: facets whose vertices stray farther than this (units of h) from the facet plane take the exact
-#: path: an offset delta moves S1 by up to ~1.7 delta/h, so 1e-7 h keeps that below the tables' error
-PLANAR_TOL = 1e-7
 
 #: a vertex without a residual table sends particles within this radius (units of h, at least) to the
 #: exact path; sharper cones reach farther (see :func:`_reach_without_table`)
@@ -211,12 +206,12 @@ def build_model(scene: Any, tables: Any) -> Model:
     n_facets = len(fn)
     face_normal = _f8(scene.face_normals, (-1, 3))
 
-    # facets planar only to a tolerance coarser than the tables take the exact path
-    dev = np.abs(np.einsum("fkj,fj->fk", V[F], fn[face_facet]) - foff[face_facet][:, None]).max(axis=1) \
-        if len(F) else np.zeros(0)
-    facet_dev = np.zeros(n_facets)
-    np.maximum.at(facet_dev, face_facet, dev)
-    facet_exact = facet_dev > PLANAR_TOL * h
+    # facets planar only to a tolerance coarser than the tables take the exact path (scene files
+    # record the deviation; a scene object built otherwise gets it computed the same way)
+    facet_dev = getattr(scene, "facet_deviation", None)
+    if facet_dev is None:
+        facet_dev = facet_deviation(V, F, face_facet, fn, foff)
+    facet_exact = _f8(facet_dev) > PLANAR_TOL * h
 
     ef = _i8(scene.edge_facets, (-1, 2))
     n_edges = len(ef)
