@@ -57,7 +57,6 @@ class Work(NamedTuple):
     edg: np.ndarray        # active shared edges (scene ids)
     edg_a: np.ndarray      # local index of each edge's first facet
     edg_b: np.ndarray      # and second facet
-    verts: np.ndarray      # vertex candidates from the vertex BVH
     vsel: np.ndarray       # vertices whose residual reaches x
     # cone scratch, one entry per sector/ray of the vertex being summed
     c_d: np.ndarray
@@ -68,11 +67,19 @@ class Work(NamedTuple):
     c_link: np.ndarray
     stack: np.ndarray      # BVH traversal stacks
     stack_d2: np.ndarray
-    x: np.ndarray          # the particle (spare)
     fac_s1: np.ndarray     # the scene's S1 lookups per active facet, reused by the vertex cores
     fac_ds1: np.ndarray
     edg_s2: np.ndarray     # the scene's S2 lookups per active edge
     edg_gv: np.ndarray     # and their gradient vectors dS2/dd1 n1 + dS2/dd2 n2
+
+
+@numba.njit(cache=True, inline="always")
+def _index_of(items, n, value):
+    """Position of ``value`` among ``items[:n]``, -1 if absent (the per-particle lists are short)."""
+    for q in range(n):
+        if items[q] == value:
+            return q
+    return -1
 
 
 @numba.njit(cache=True, inline="always")
@@ -152,11 +159,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
         e = vertex_edges[j0 + k]
         convex = edge_convex[e] != flip
         sign = 1.0 if convex else -1.0
-        cached = -1
-        for q in range(ne):
-            if edg[q] == e:
-                cached = q
-                break
+        cached = _index_of(edg, ne, e)
         if cached >= 0:
             s2 = edg_s2[cached]
             v0, v1, v2 = edg_gv[cached, 0], edg_gv[cached, 1], edg_gv[cached, 2]
@@ -186,11 +189,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
         if c_sec[k] >= h2:
             continue
         f = vertex_facets[j0 + k]
-        cached = -1
-        for q in range(nf):
-            if fac[q] == f:
-                cached = q
-                break
+        cached = _index_of(fac, nf, f)
         if cached >= 0:
             s1, ds1 = fac_s1[cached], fac_ds1[cached]
         else:
@@ -299,8 +298,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                    edge_slices, slice_lo, slice_step, octant, octant_lo, octant_step, shapes, shape_lo,
                    shape_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
                    edge_sin_half, edge_cos_half, vertex_sector_reflex,
-                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, verts, vsel, c_d,
-                   c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, x, fac_s1, fac_ds1, edg_s2, edg_gv,
+                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
+                   c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
                    out_edges, out_vertices, out_inside):
     """Particles start..stop-1 of ``points`` (world frame; world = rotation @ body + translation):
@@ -393,11 +392,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             for i in range(n_kept if not exact else 0):
                 p = face_facet[kept[i]]
                 d2 = kept_d2[i]
-                found = -1
-                for a in range(nf):
-                    if fac[a] == p:
-                        found = a
-                        break
+                found = _index_of(fac, nf, p)
                 if found >= 0:
                     if d2 < fac_dist[found]:
                         fac_dist[found] = d2
@@ -424,11 +419,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                         if edge_facets[e, 0] != p:
                             continue  # each edge once, from its first facet
                         other = edge_facets[e, 1]
-                        b = -1
-                        for c in range(nf):
-                            if fac[c] == other:
-                                b = c
-                                break
+                        b = _index_of(fac, nf, other)
                         if b < 0:
                             continue
                         p0 = edge_points[e, 0]

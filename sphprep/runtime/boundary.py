@@ -91,9 +91,12 @@ class Boundary:
 
     def __getstate__(self):
         # the model is plain arrays; the scene and tables objects are not needed to evaluate
-        return {"model": self.model, "_model_tuple": tuple(self.model), "h": self.h, "kernel": self.kernel,
-                "threads": self.threads,
+        return {"model": self.model, "h": self.h, "kernel": self.kernel, "threads": self.threads,
                 "_rotation": self._rotation, "_translation": self._translation, "scene": None, "tables": None}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._model_tuple = tuple(self.model)  # the form numba unpacks: derived, not pickled
 
     # ---- pose ---------------------------------------------------------------------------------
     def set_pose(self, rotation: Any = None, translation: Any = None) -> None:

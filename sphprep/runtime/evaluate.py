@@ -22,7 +22,7 @@ BLOCK = 512
 # numba indexes heterogeneous tuples by literals only: the positions used in gamma_into, checked here
 assert Model._fields[0] == "h" and Model._fields[9:16] == ("tri_node_lo", "tri_node_hi", "tri_node_first",
     "tri_node_count", "tri_item_lo", "tri_item_hi", "tri_order") and Model._fields[27] == "vertex_offsets"
-assert Work._fields[19] == "stack"
+assert Work._fields[18] == "stack"
 
 
 @numba.njit(cache=True)
@@ -31,11 +31,11 @@ def new_work(max_valence, n_tri=256):
     ``n_tri`` triangles near a particle, cones up to ``max_valence``."""
     v = max(max_valence, 1)
     return (np.empty(n_tri, np.int64), np.empty(n_tri, np.int64), np.empty(n_tri), np.empty(CAP, np.int64),
-                np.empty(CAP), np.empty(CAP), np.empty(CAP), np.empty(CAP, np.int64), np.empty(4 * CAP, np.int64),
-                np.empty(4 * CAP, np.int64), np.empty(4 * CAP, np.int64), np.empty(CAP, np.int64),
-                np.empty(CAP, np.int64), np.empty(v), np.empty(v), np.empty(v), np.empty(v),
-                np.empty(v, np.int64), np.empty(v, np.bool_), np.empty(STACK, np.int64), np.empty(STACK),
-                np.empty(3), np.empty(CAP), np.empty(CAP), np.empty(4 * CAP), np.empty((4 * CAP, 3)))
+            np.empty(CAP), np.empty(CAP), np.empty(CAP), np.empty(CAP, np.int64), np.empty(4 * CAP, np.int64),
+            np.empty(4 * CAP, np.int64), np.empty(4 * CAP, np.int64), np.empty(CAP, np.int64),
+            np.empty(v), np.empty(v), np.empty(v), np.empty(v), np.empty(v, np.int64), np.empty(v, np.bool_),
+            np.empty(STACK, np.int64), np.empty(STACK), np.empty(CAP), np.empty(CAP), np.empty(4 * CAP),
+            np.empty((4 * CAP, 3)))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -59,7 +59,7 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
         if at < 0:
             break
         need = needed_triangles(m[9], m[10], m[11], m[12], m[13], m[14], m[15], m[0], points, rotation, translation,
-                                at, w[19])
+                                at, w[18])
         w = new_work(max_valence, 2 * need)
         start = at
 
