@@ -78,7 +78,8 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     n = points.shape[0]
     workers = max(1, int(threads or numba.get_num_threads()))
     if workers == 1 or n <= BLOCK:
-        gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside)
+        # start and stop given as the pool below gives them: one compiled signature, not two
+        gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside, 0, n)
         return
     # several blocks per thread, so a thread that gets the expensive particles is not the last
     step = max(BLOCK, -(-n // (8 * workers)))
