@@ -107,7 +107,7 @@ def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
     return min(d0, d1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
               vertex_edges, edge_convex, edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic,
               edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes,
@@ -245,7 +245,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
     return value, g0, g1, g2, True, False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, vertex_position,
                       vertex_reach, vertex_kind, x0, x1, x2, out, stack):
     """The shared vertices whose reach contains x, into ``out``; -1 as soon as one of them has no
@@ -335,7 +335,9 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             if n_cand > tri.shape[0]:
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, GROW, n_cand, 0, 0, False
                 break
-            n_kept = 0
+            # counters start as np.int64, not a literal 0: numba would compile the callees they reach
+            # (solid_fraction9, cone_core) once more for Literal[int](0) in its first typing pass
+            n_kept = np.int64(0)
             best = np.inf
             bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
             V = vertices
@@ -377,10 +379,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                               vertex_pseudonormal, faces)
 
             # vertices whose residual reaches x; one without a table sends x to the exact path
-            nv = 0
             exact = False
-            nf = 0
-            ne = 0
+            nf = np.int64(0)
             nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
                                    vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1, x2,
                                    vsel, stack)
@@ -409,7 +409,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 nf += 1
 
             # active shared edges: both facets active, segment within h
-            ne = 0
+            ne = np.int64(0)
             if not exact:
                 ecap = edg.shape[0]
                 for a in range(nf):

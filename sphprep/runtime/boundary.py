@@ -144,29 +144,30 @@ class Boundary:
                     "vertices": np.empty(n, np.int32), "inside": np.empty(n, np.bool_)}
         m = self.model
         R, t = self._rotation, self._translation
+        direct = np.dtype(dtype) == np.float64  # outputs written in place, no per-chunk copies
         for start in range(0, n, CHUNK):
             stop = min(n, start + CHUNK)
             xc = np.ascontiguousarray(x[start:stop], dtype=np.float64)
-            bad = ~np.isfinite(xc).all(axis=1)
-            if bad.any():
+            if not np.isfinite(xc).all():  # the whole-array test is ~10x cheaper than per row
+                bad = ~np.isfinite(xc).all(axis=1)
                 raise SphprepError(f"{int(bad.sum())} particle positions are NaN or inf (first at index "
                                    f"{start + int(np.flatnonzero(bad)[0])}); remove or fix them before evaluating")
             k = stop - start
-            g = np.empty(k)
-            gg = np.empty((k, 3)) if gradient else np.empty((0, 3))
+            g = gamma[start:stop] if direct else np.empty(k)
+            if gradient:
+                gg = grad[start:stop] if direct else np.empty((k, 3))
+            else:
+                gg = np.empty((0, 3))
             if diagnostics:
-                dp, dn, de, dv, di = (np.empty(k, np.int8), np.empty(k, np.int32), np.empty(k, np.int32),
-                                      np.empty(k, np.int32), np.empty(k, np.bool_))
+                dp, dn, de, dv, di = (diag[key][start:stop] for key in ("path", "planes", "edges", "vertices", "inside"))
             else:
                 dp, dn, de, dv, di = (np.empty(0, np.int8), np.empty(0, np.int32), np.empty(0, np.int32),
                                       np.empty(0, np.int32), np.empty(0, np.bool_))
             evaluate_into(self._model_tuple, xc, R, t, g, gg, dp, dn, de, dv, di, threads=self.threads)
-            gamma[start:stop] = g
-            if gradient:
-                grad[start:stop] = gg
-            if diagnostics:
-                for key, arr in zip(("path", "planes", "edges", "vertices", "inside"), (dp, dn, de, dv, di)):
-                    diag[key][start:stop] = arr
+            if not direct:
+                gamma[start:stop] = g
+                if gradient:
+                    grad[start:stop] = gg
             if progress is not None:
                 progress(stop, n)
         return Result(gamma, grad, diag)

@@ -258,7 +258,7 @@ def query_ball(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order
                       np.empty(STACK, np.int64))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, x0, x1, x2, r, out, stack):
     """:func:`query_ball` with the point as scalars and a caller-owned traversal ``stack`` (STACK int64),
     so that a per-particle loop allocates nothing."""
@@ -290,7 +290,7 @@ def ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order
     return cnt
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
                  x0, x1, x2, best2, stack, sd2):
     """Branch-and-bound nearest face within sqrt(best2), with caller-owned stacks (STACK each)."""

@@ -71,7 +71,7 @@ def _edges9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 SLIVER = 1e-8
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def closest_on_triangle9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     """All-scalar form of :func:`closest_on_triangle`; returns (dist2, region, k, qx, qy, qz)."""
     abx, aby, abz = bx - ax, by - ay, bz - az

@@ -48,11 +48,11 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
     """
     if stop < 0:
         stop = points.shape[0]
-    max_valence = 1
+    max_valence = np.int64(1)  # not literals: one compiled new_work, not two
     offsets = m[27]
     for s in range(offsets.shape[0] - 1):
         max_valence = max(max_valence, offsets[s + 1] - offsets[s])
-    w = new_work(max_valence, 256)
+    w = new_work(max_valence, np.int64(256))
     while start < stop:
         at = evaluate_block(*m, *w, points, rotation, translation, start, stop, gamma, grad, path, n_planes,
                             n_edges, n_vertices, inside)

@@ -36,7 +36,7 @@ def _weights(x, lo, step, n):
     return i - 1, w0, w1, w2, w3, g0, g1, g2, g3
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def hermite(values, slopes, lo, step, u):
     """S1 at u = d/h from node values and slopes (cubic Hermite); clamped outside the grid (exact)."""
     n = values.shape[0]
@@ -61,7 +61,7 @@ def hermite(values, slopes, lo, step, u):
     return min(max(v, 0.0), 1.0), dv
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def bspline2(coef, lo0, step0, lo1, step1, x0, x1):
     """Value and gradient of a 2D tensor cubic B-spline with coefficients ``coef`` (n0, n1)."""
     i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo0, step0, coef.shape[0])
@@ -81,7 +81,7 @@ def bspline2(coef, lo0, step0, lo1, step1, x0, x1):
     return v, g0, g1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def bspline3(coef, lo, step, x0, x1, x2):
     """Value and gradient of a 3D tensor cubic B-spline; ``lo``, ``step`` of length 3."""
     i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo[0], step[0], coef.shape[0])

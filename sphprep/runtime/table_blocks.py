@@ -22,14 +22,14 @@ OCTANT_SIGNS = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o 
 NO_TABLE, OCTANT, SHAPE = 0, 1, 2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def plane(plane_values, plane_slopes, plane_lo, plane_step, h, d):
     """(S1, dS1/dd) at signed distance d."""
     v, g = hermite(plane_values, plane_slopes, plane_lo, plane_step, d / h)
     return v, g / h
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step,
          edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, d1, d2):
     """(S2, dS2/dd1, dS2/dd2) of scene edge e at plane distances d1, d2 (docs/tables-format.md)."""
@@ -67,7 +67,7 @@ def edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge
     return v, g1, g2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, _nrt=False)
 def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step,
          vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2):
     """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
