@@ -401,3 +401,39 @@ def test_index_has_no_h_and_memory_scales_with_faces():
     big = mg.icosphere(4)
     per_face = B.build_bvh(*B.triangle_boxes(*big)).nbytes / len(big[1])
     assert per_face < 130  # O(N): ~105 bytes per face at leaf_size 4
+
+
+@pytest.mark.parametrize("fluid", ["outside", "inside"])
+@pytest.mark.parametrize("name", ["l_prism", "torus", "two_bodies"])
+def test_side_beyond_h_in_near_cells(name, fluid):
+    """Particles farther than h from every triangle but in near cells of the far-field grid take the
+    side of their cell's centre (farfield.NEAR_FLUID / NEAR_SOLID): gamma must be exactly 0 or 1
+    as the winding number says, on non-convex and multi-body meshes, for containers too."""
+    import trimesh
+    import sphprep
+    from sphprep.prep.scene import prepare_mesh
+    from sphprep.runtime.boundary import Boundary
+    from sphprep.runtime.farfield import NEAR_FLUID, NEAR_SOLID
+
+    V, F = _solid_meshes()[name]
+    if fluid == "inside":
+        F = F[:, ::-1].copy()
+    h = 0.12 * float(np.ptp(V, axis=0).max())
+    sc = prepare_mesh(trimesh.Trimesh(V, F, process=False), fluid="outside" if fluid == "outside" else "inside", h=h)
+    b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=1)
+    V, F = sc.vertices, sc.faces
+    # shell points between h and h + 1.5 cells from the surface, both sides
+    base = _near_surface_points(V, F, 3000, 1e-9, RNG)
+    d = _unit(RNG.normal(size=base.shape)) * RNG.uniform(1.0, 1.0 + 1.5 * b.model.grid_cell / h, (len(base), 1)) * h
+    X = base + d
+    idx = TI.TriangleIndex(V, F)
+    dist = np.sqrt(np.array([idx.nearest(x)[1] for x in X]))
+    X = X[dist > h * (1 + 1e-6)]
+    w, reliable = _solid_truth(X, V, F)
+    X, w = X[reliable], w[reliable]
+    st = b.model.grid_state
+    assert np.isin(st, [NEAR_FLUID, NEAR_SOLID]).sum() > 0  # the case under test exists
+    assert len(X) > 1000
+    got = b.gamma(X)
+    want = np.where(np.round(w) > 0.5, 0.0, 1.0)
+    assert np.array_equal(got, want), (name, fluid, X[got != want][:5])

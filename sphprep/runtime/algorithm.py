@@ -26,7 +26,7 @@ import numpy as np
 from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import _ray2, closest_on_triangle9
-from .farfield import cell_state
+from .farfield import NEAR_FLUID, NEAR_SOLID, cell_state
 from .exact_path import solid_fraction9
 
 #: paths, as reported per particle in the diagnostics
@@ -345,6 +345,12 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             for i in range(n_cand):
                 t = tri[i]
                 f = faces[t]
+                # the plane first: a triangle whose plane is clearly beyond h (never "at h") is skipped
+                # without the closest-point test, which branches on every Voronoi region
+                dn = ((x0 - V[f[0], 0]) * face_normal[t, 0] + (x1 - V[f[0], 1]) * face_normal[t, 1]
+                      + (x2 - V[f[0], 2]) * face_normal[t, 2])
+                if dn * dn >= h2 * (1.0 + 4.0 * AT_H):
+                    continue
                 d2, region, k, qx, qy, qz = closest_on_triangle9(
                     x0, x1, x2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1], V[f[1], 2],
                     V[f[2], 0], V[f[2], 1], V[f[2], 2])
@@ -357,6 +363,12 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     if d2 < best:
                         best = d2
                         bf, br, bk, bqx, bqy, bqz = t, region, k, qx, qy, qz
+            if n_kept == 0 and (st == NEAR_FLUID or st == NEAR_SOLID):
+                # no surface within h, and the cell's centre lies within h: the centre's side
+                inside = st == NEAR_SOLID
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
+                        1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
+                break
             if n_kept == 0:
                 # no surface within h: the side of the nearest triangle. The cell is a near cell of the
                 # far-field grid, so a triangle lies within h + a cell diagonal: search that ball first

@@ -220,30 +220,12 @@ def triangle_boxes(V, F):
 # ---------------------------------------------------------------------------------------------
 @numba.njit(cache=True, inline="always")
 def _box_d2(blo, bhi, i, x0, x1, x2):
-    """Squared distance from the point to box i (0 inside)."""
-    s = 0.0
-    t = blo[i, 0] - x0
-    if t > 0.0:
-        s += t * t
-    else:
-        t = x0 - bhi[i, 0]
-        if t > 0.0:
-            s += t * t
-    t = blo[i, 1] - x1
-    if t > 0.0:
-        s += t * t
-    else:
-        t = x1 - bhi[i, 1]
-        if t > 0.0:
-            s += t * t
-    t = blo[i, 2] - x2
-    if t > 0.0:
-        s += t * t
-    else:
-        t = x2 - bhi[i, 2]
-        if t > 0.0:
-            s += t * t
-    return s
+    """Squared distance from the point to box i (0 inside). Branch-free (max, not if): box tests
+    decide nothing predictable, and mispredicted branches made the bunny's queries 2x slower."""
+    t0 = max(blo[i, 0] - x0, x0 - bhi[i, 0], 0.0)
+    t1 = max(blo[i, 1] - x1, x1 - bhi[i, 1], 0.0)
+    t2 = max(blo[i, 2] - x2, x2 - bhi[i, 2], 0.0)
+    return t0 * t0 + t1 * t1 + t2 * t2
 
 
 @numba.njit(cache=True)

@@ -23,8 +23,9 @@ from .bvh import STACK, _inside9, ball_items, nearest_face
 #: upper bound on the number of grid cells (bytes of memory)
 MAX_CELLS = 1 << 21
 
-#: cell states
-NEAR, FAR_FLUID, FAR_SOLID = -1, 0, 1
+#: cell states: far cells hold the indicator; a near cell holds the side of its centre when every
+#: point of the cell lies within h of it (cell diagonal / 2 < h), else NEAR
+NEAR, NEAR_FLUID, NEAR_SOLID, FAR_FLUID, FAR_SOLID = -3, -2, -1, 0, 1
 
 
 def grid_for(lo: np.ndarray, hi: np.ndarray, h: float) -> tuple[np.ndarray, float, np.ndarray]:
@@ -62,8 +63,9 @@ def _near_cells(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
 
 @numba.njit(cache=True)
 def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
-               face_normal, edge_pn, vertex_pn):
-    """Cell states: NEAR, or the indicator of the far cell's connected surface-free region."""
+               face_normal, edge_pn, vertex_pn, h):
+    """Cell states: the indicator of each far cell's connected surface-free region, and for a near
+    cell the side of its centre (or NEAR when the cell is too coarse for that to help)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     n = nx * ny * nz
     state = np.full(n, NEAR, np.int8)
@@ -71,8 +73,11 @@ def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, 
     queue = np.empty(n, np.int64)
     stack = np.empty(STACK, np.int64)
     sd2 = np.empty(STACK)
+    # a particle with no surface within h shares the side of every point within h of it: of its
+    # cell's centre too, when the half diagonal is shorter than h (algorithm.evaluate_block)
+    centre_side = 0.5 * math.sqrt(3.0) * cell < 0.99 * h  # margin for the rounding of the cell index
     for seed in range(n):
-        if seen[seed]:
+        if seen[seed] and not (centre_side and near[seed]):
             continue
         k = seed % nz
         j = (seed // nz) % ny
@@ -82,9 +87,11 @@ def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, 
         x2 = lo[2] + (k + 0.5) * cell
         face, _, region, kk, qx, qy, qz = nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi,
                                                        order, V, F, x0, x1, x2, np.inf, stack, sd2)
-        value = FAR_FLUID
-        if _inside9(x0, x1, x2, face, region, kk, qx, qy, qz, face_normal, edge_pn, vertex_pn, F):
-            value = FAR_SOLID
+        solid = _inside9(x0, x1, x2, face, region, kk, qx, qy, qz, face_normal, edge_pn, vertex_pn, F)
+        if near[seed]:
+            state[seed] = NEAR_SOLID if solid else NEAR_FLUID
+            continue
+        value = FAR_SOLID if solid else FAR_FLUID
         # flood the surface-free region (6-connected) with that value
         head = 0
         tail = 1
@@ -128,13 +135,13 @@ def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
         return np.zeros(3), 1.0, np.ones(3, np.int64), np.full(1, NEAR, np.int8)
     lo, cell, shape = grid_for(V.min(axis=0), V.max(axis=0), h)
     near = _near_cells(*bvh, lo, cell, shape, h)
-    state = _label_far(near, shape, lo, cell, *bvh, V, F, face_normal, edge_pn, vertex_pn)
+    state = _label_far(near, shape, lo, cell, *bvh, V, F, face_normal, edge_pn, vertex_pn, h)
     return lo, float(cell), shape, state
 
 
 @numba.njit(cache=True, inline="always")
 def cell_state(grid_lo, grid_cell, grid_shape, grid_state, outside, x0, x1, x2):
-    """NEAR, FAR_FLUID or FAR_SOLID for a point (outside the grid: the value at infinity)."""
+    """The state of the point's cell (outside the grid: the value at infinity)."""
     i = math.floor((x0 - grid_lo[0]) / grid_cell)
     j = math.floor((x1 - grid_lo[1]) / grid_cell)
     k = math.floor((x2 - grid_lo[2]) / grid_cell)
