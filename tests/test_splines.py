@@ -38,10 +38,11 @@ def _random_rotation(rng):
 
 def _runtime_spline(coef, lo, step, x):
     """(value (n,), gradient (n, ndim)) of the runtime's 2D or 3D B-spline at points x (n, ndim)."""
+    inv = 1.0 / np.asarray(step, dtype=np.float64)  # the runtime takes reciprocal steps
     if coef.ndim == 2:
-        out = np.array([bspline2(coef, lo[0], step[0], lo[1], step[1], *p) for p in x])
+        out = np.array([bspline2(coef, lo[0], inv[0], lo[1], inv[1], *p) for p in x])
     else:
-        out = np.array([bspline3(coef, lo, step, *p) for p in x])
+        out = np.array([bspline3(coef, lo, inv, *p) for p in x])
     return out[:, 0], out[:, 1:]
 
 
@@ -101,13 +102,13 @@ def test_plane_hermite_is_exact_for_cubics_and_clamps_outside():
     df = lambda x: -0.6 + 0.3 * x**2  # noqa: E731
     values, slopes, step = f(u), df(u), u[1] - u[0]
     xs = RNG.uniform(-1, 1, 2000)
-    out = np.array([hermite(values, slopes, -1.0, step, x) for x in xs])
+    out = np.array([hermite(values, slopes * step, -1.0, 1.0 / step, x) for x in xs])
     assert np.max(np.abs(out[:, 0] - f(xs))) < 1e-13
     assert np.max(np.abs(out[:, 1] - df(xs))) < 1e-12
     bv, bg = PlaneLookup(values, slopes, -1.0, step)(xs)  # the baker's evaluator: the same numbers
     assert np.max(np.abs(out[:, 0] - bv)) < 1e-14 and np.max(np.abs(out[:, 1] - bg)) < 1e-12
     for x, want in ((-3.0, f(-1.0)), (2.0, f(1.0))):
-        v, g = hermite(values, slopes, -1.0, step, x)
+        v, g = hermite(values, slopes * step, -1.0, 1.0 / step, x)
         assert v == pytest.approx(want) and g == 0.0
 
 
@@ -132,8 +133,8 @@ def test_edge_block_clamps_exactly_to_the_plane_table():
     u = np.linspace(-1, 1, 65)
     for h in (1.0, 0.25):
         base = rb.model_of(prepare_mesh(meshgen.box(), fluid="outside", h=h), default_tables("poly6", h=h))
-        m = base._replace(plane_values=0.5 * (1 - u), plane_slopes=-0.5 * np.ones_like(u), plane_lo=-1.0,
-                          plane_step=float(u[1] - u[0]))
+        m = base._replace(plane_values=0.5 * (1 - u), plane_tangents=-0.5 * (u[1] - u[0]) * np.ones_like(u),
+                          plane_lo=-1.0, plane_inv_step=1.0 / float(u[1] - u[0]))
         d2 = np.array([-0.4, 0.2, 0.9]) * h
         v, g1, g2 = rb.edge(m, [0, 0, 0], np.full(3, -1.2 * h), d2)
         assert np.allclose(v, 0.5 * (1 - d2 / h)) and np.allclose(g2, -0.5 / h) and np.all(g1 == 0)
@@ -222,9 +223,9 @@ def test_octant_sums_give_every_orthogonal_cone(octant_table):
         apex = RNG.normal(size=3)
         m = SimpleNamespace(vertex_rotation=f8(n[None]), vertex_position=f8(apex[None]),
                             vertex_kind=np.array([OCTANT], np.int8), vertex_octants=solid[None].copy(),
-                            octant=f8(e.values), octant_lo=f8(e.grid_lo), octant_step=f8(e.grid_step),
+                            octant=f8(e.values), octant_lo=f8(e.grid_lo), octant_inv_step=f8(1.0 / e.grid_step),
                             vertex_shape=np.array([-1]), shape_radius=np.zeros(1), shapes=np.zeros((1, 4, 4, 4)),
-                            shape_lo=np.zeros((1, 3)), shape_step=np.ones((1, 3)), h=1.0)
+                            shape_lo=np.zeros((1, 3)), shape_inv_step=np.ones((1, 3)), inv_h=1.0)
         x = apex + RNG.uniform(-1.4, 1.4, (800, 3))
         v, g = rb.cone(m, np.zeros(len(x), np.int64), x)
         truth = cone_solid(x, apex, r, n, "poly6", 1.0)

@@ -109,9 +109,9 @@ def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
 
 @numba.njit(cache=True, _nrt=False)
 def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
-              vertex_edges, edge_convex, edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic,
-              edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step, plane_values, plane_slopes,
-              plane_lo, plane_step, h, s, x0, x1, x2, flip,
+              vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
+              edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents,
+              plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
               c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv):
     """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``.
 
@@ -164,9 +164,9 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
             s2 = edg_s2[cached]
             v0, v1, v2 = edg_gv[cached, 0], edg_gv[cached, 1], edg_gv[cached, 2]
         else:
-            s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo,
-                              edge_generic_step, edge_slices,
-                              slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e,
+            s2, d1, d2 = edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo,
+                              edge_generic_inv_step, edge_slices,
+                              slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e,
                               sf * c_d[kp], sf * c_d[k])
             na = facet_normal[vertex_facets[j0 + kp]]
             nb = facet_normal[vertex_facets[j0 + k]]
@@ -193,7 +193,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
         if cached >= 0:
             s1, ds1 = fac_s1[cached], fac_ds1[cached]
         else:
-            s1, ds1 = plane(plane_values, plane_slopes, plane_lo, plane_step, h, sf * c_d[k])
+            s1, ds1 = plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, sf * c_d[k])
         nrm = facet_normal[f]
         value += c_w[k] * s1
         c = c_w[k] * ds1 * sf
@@ -294,10 +294,10 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                    vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach,
                    vertex_kind, vertex_shape, vertex_rotation, vertex_octants, vtx_node_lo, vtx_node_hi,
                    vtx_node_first, vtx_node_count, vtx_item_lo, vtx_item_hi, vtx_order, plane_values,
-                   plane_slopes, plane_lo, plane_step, edge_generic, edge_generic_lo, edge_generic_step,
-                   edge_slices, slice_lo, slice_step, octant, octant_lo, octant_step, shapes, shape_lo,
-                   shape_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
-                   edge_sin_half, edge_cos_half, vertex_sector_reflex,
+                   plane_tangents, plane_lo, plane_inv_step, edge_generic, edge_generic_lo, edge_generic_inv_step,
+                   edge_slices, slice_lo, slice_inv_step, octant, octant_lo, octant_inv_step, shapes, shape_lo,
+                   shape_inv_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
+                   edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, inv_h,
                    tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
                    c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
@@ -520,9 +520,9 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 b = edg_b[j]
                 convex = edge_convex[e] != flip
                 sign = 1.0 if convex else -1.0
-                s2, d1, d2 = edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic,
-                                  edge_generic_lo, edge_generic_step, edge_slices, slice_lo, slice_step,
-                                  plane_values, plane_slopes, plane_lo, plane_step, h, e, sf * fac_d[a],
+                s2, d1, d2 = edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
+                                  edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step,
+                                  plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e, sf * fac_d[a],
                                   sf * fac_d[b])
                 na = facet_normal[fac[a]]
                 nb = facet_normal[fac[b]]
@@ -539,7 +539,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     weight[a] -= 1.0
                     weight[b] -= 1.0
             for a in range(nf):
-                s1, ds1 = plane(plane_values, plane_slopes, plane_lo, plane_step, h, sf * fac_d[a])
+                s1, ds1 = plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, sf * fac_d[a])
                 fac_s1[a] = s1
                 fac_ds1[a] = ds1
                 nrm = facet_normal[fac[a]]
@@ -553,10 +553,10 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 s = vsel[i]
                 core, c0, c1, c2, active, ambiguous = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets,
                                                      vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex,
-                                                     edge_beta, edge_sin_half, edge_cos_half, edge_slice,
-                                                     edge_generic, edge_generic_lo, edge_generic_step,
-                                                     edge_slices, slice_lo, slice_step, plane_values,
-                                                     plane_slopes, plane_lo, plane_step, h, s, x0, x1, x2, flip,
+                                                     edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice,
+                                                     edge_generic, edge_generic_lo, edge_generic_inv_step,
+                                                     edge_slices, slice_lo, slice_inv_step, plane_values,
+                                                     plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
                                                      c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1,
                                                      fac_ds1, edg, ne, edg_s2, edg_gv)
                 if ambiguous:
@@ -565,8 +565,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 if not active:
                     continue
                 cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant,
-                                      octant_lo, octant_step, vertex_shape, shape_radius, shapes, shape_lo,
-                                      shape_step, h, s, x0, x1, x2)
+                                      octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes, shape_lo,
+                                      shape_inv_step, inv_h, s, x0, x1, x2)
                 if flip:
                     cv = 1.0 - cv
                     v0, v1, v2 = -v0, -v1, -v2

@@ -80,23 +80,24 @@ class Model(NamedTuple):
     vtx_item_lo: np.ndarray
     vtx_item_hi: np.ndarray
     vtx_order: np.ndarray
-    # tables (coefficients; unused ones are 1-node placeholders)
+    # tables (coefficients; unused ones are 1-node placeholders). Axes are (origin, 1 / step), and the
+    # plane table's slopes are Hermite tangents (slope x step): no lookup divides
     plane_values: np.ndarray
-    plane_slopes: np.ndarray
+    plane_tangents: np.ndarray
     plane_lo: float
-    plane_step: float
+    plane_inv_step: float
     edge_generic: np.ndarray
     edge_generic_lo: np.ndarray
-    edge_generic_step: np.ndarray
+    edge_generic_inv_step: np.ndarray
     edge_slices: np.ndarray
     slice_lo: np.ndarray
-    slice_step: np.ndarray
+    slice_inv_step: np.ndarray
     octant: np.ndarray
     octant_lo: np.ndarray
-    octant_step: np.ndarray
+    octant_inv_step: np.ndarray
     shapes: np.ndarray
     shape_lo: np.ndarray
-    shape_step: np.ndarray
+    shape_inv_step: np.ndarray
     shape_radius: np.ndarray
     # far field (farfield.py)
     grid_lo: np.ndarray
@@ -104,11 +105,12 @@ class Model(NamedTuple):
     grid_shape: np.ndarray
     grid_state: np.ndarray
     outside: int
-    # per shared edge: sin and cos of beta / 2 (the cross-section frame of the edge table)
-    edge_sin_half: np.ndarray
-    edge_cos_half: np.ndarray
+    # per shared edge: 1 / (2 sin(beta / 2)) and 1 / (2 cos(beta / 2)) (the edge table's cross-section frame)
+    edge_inv_2sin: np.ndarray
+    edge_inv_2cos: np.ndarray
     # per vertex-cone entry: the sector's angle exceeds pi
     vertex_sector_reflex: np.ndarray
+    inv_h: float
 
     @property
     def nbytes(self) -> int:
@@ -131,14 +133,14 @@ def _i8(a, shape=None) -> np.ndarray:
 
 
 def _stack_entries(entries, ndim: int):
-    """Coefficients, lo, step of same-shaped table entries, stacked (placeholders when none)."""
+    """Coefficients, lo and reciprocal step of same-shaped table entries, stacked (placeholders when none)."""
     if not entries:
         return (np.zeros((1,) + (4,) * ndim), np.zeros((1, ndim)), np.ones((1, ndim)))
     shapes = {e.values.shape for e in entries}
     if len(shapes) != 1:
         raise SphprepError(f"the tables' {ndim}D entries have different grid shapes {sorted(shapes)}; re-bake them")
     return (_f8(np.stack([e.values for e in entries])), _f8(np.stack([e.grid_lo for e in entries])),
-            _f8(np.stack([e.grid_step for e in entries])))
+            _f8(1.0 / np.stack([e.grid_step for e in entries])))
 
 
 def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:
@@ -223,9 +225,9 @@ def build_model(scene: Any, tables: Any) -> Model:
     # tables
     ent = tables.entries
     plane = ent["plane"]
-    edge_generic, eg_lo, eg_step = _stack_entries([ent["edge"]] if "edge" in ent else [], 3)
+    edge_generic, eg_lo, eg_inv_step = _stack_entries([ent["edge"]] if "edge" in ent else [], 3)
     slices = [ent[k] for k in sorted(k for k in ent if k.startswith("edges/"))]
-    edge_slices, slice_lo, slice_step = _stack_entries(slices, 2)
+    edge_slices, slice_lo, slice_inv_step = _stack_entries(slices, 2)
     edge_slice = np.full(n_edges, -1, np.int64)
     if tables.scope == "scene":
         edge_slice = _i8(tables.scene_map["edge_slice"])
@@ -234,9 +236,9 @@ def build_model(scene: Any, tables: Any) -> Model:
     elif n_edges and "edge" not in ent:
         raise SphprepError("these tables hold no edge table; bake tables with edges (sphprep tables)")
     shape_entries = [ent[k] for k in sorted(k for k in ent if k.startswith("vertices/"))]
-    shapes, shape_lo, shape_step = _stack_entries(shape_entries, 3)
+    shapes, shape_lo, shape_inv_step = _stack_entries(shape_entries, 3)
     shape_radius = _f8([e.attrs["radius"] for e in shape_entries] or [0.0])
-    octant, oct_lo, oct_step = _stack_entries([ent["octant"]] if "octant" in ent else [], 3)
+    octant, oct_lo, oct_inv_step = _stack_entries([ent["octant"]] if "octant" in ent else [], 3)
 
     # shared vertices: which have a residual table, and how far each matters
     vpos = _f8(scene.vertex_position, (-1, 3))
@@ -290,10 +292,12 @@ def build_model(scene: Any, tables: Any) -> Model:
         _f8(scene.edge_beta), edge_slice,
         vpos, offs, vfac, _i8(scene.vertex_edges), rays, _f8(scene.vertex_sector_angle), reach, kind, shape,
         _f8(rotation), octants, *vtx,
-        _f8(plane.values), _f8(plane.extra["slope"]), float(plane.grid_lo[0]), float(plane.grid_step[0]),
-        edge_generic[0], eg_lo[0], eg_step[0], edge_slices, slice_lo, slice_step,
-        octant[0], oct_lo[0], oct_step[0], shapes, shape_lo, shape_step, shape_radius,
+        _f8(plane.values), _f8(plane.extra["slope"]) * float(plane.grid_step[0]), float(plane.grid_lo[0]),
+        1.0 / float(plane.grid_step[0]),
+        edge_generic[0], eg_lo[0], eg_inv_step[0], edge_slices, slice_lo, slice_inv_step,
+        octant[0], oct_lo[0], oct_inv_step[0], shapes, shape_lo, shape_inv_step, shape_radius,
         *grid, outside,
-        np.sin(0.5 * _f8(scene.edge_beta)), np.cos(0.5 * _f8(scene.edge_beta)),
-        _f8(scene.vertex_sector_angle) > math.pi,
+        0.5 / np.maximum(np.sin(0.5 * _f8(scene.edge_beta)), 1e-300),
+        0.5 / np.maximum(np.cos(0.5 * _f8(scene.edge_beta)), 1e-300),
+        _f8(scene.vertex_sector_angle) > math.pi, 1.0 / h,
     )

@@ -3,7 +3,9 @@
 The tables file stores B-spline *coefficients* (docs/tables-format.md), so evaluation is a
 plain weighted sum of 4 coefficients per axis: no prefilter, no search, the same few lines in
 any language. Every function takes coordinates already in table units (distances over h) and
-returns the value and its partial derivatives with respect to those coordinates.
+returns the value and its partial derivatives with respect to those coordinates. Axes are given
+by their origin and *reciprocal* step, so that nothing per lookup divides (a division costs as much
+as a dozen multiplications, and a corner particle made some forty of them).
 """
 from __future__ import annotations
 
@@ -12,9 +14,9 @@ import numpy as np
 
 
 @numba.njit(cache=True, inline="always")
-def _weights(x, lo, step, n):
+def _weights(x, lo, inv_step, n):
     """Base index and the 4 cubic B-spline weights (and their x-derivatives) on a uniform axis."""
-    u = (x - lo) / step
+    u = (x - lo) * inv_step
     i = int(np.floor(u))
     if i < 1:
         i = 1
@@ -24,7 +26,7 @@ def _weights(x, lo, step, n):
     s = 1.0 - t
     t2 = t * t
     t3 = t2 * t
-    inv = 1.0 / step
+    inv = inv_step
     w0 = s * s * s / 6.0
     w1 = (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0
     w2 = (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0
@@ -37,35 +39,35 @@ def _weights(x, lo, step, n):
 
 
 @numba.njit(cache=True, _nrt=False)
-def hermite(values, slopes, lo, step, u):
-    """S1 at u = d/h from node values and slopes (cubic Hermite); clamped outside the grid (exact)."""
+def hermite(values, tangents, lo, inv_step, u):
+    """S1 at u = d/h from node values and tangents (slope x step; cubic Hermite); clamped outside the
+    grid (exact)."""
     n = values.shape[0]
-    hi = lo + step * (n - 1)
-    if u <= lo:
+    x = (u - lo) * inv_step
+    if x <= 0.0:
         return values[0], 0.0
-    if u >= hi:
+    if x >= n - 1:
         return values[n - 1], 0.0
-    x = (u - lo) / step
     i = int(np.floor(x))
     if i > n - 2:
         i = n - 2
     t = x - i
     f0 = values[i]
     f1 = values[i + 1]
-    g0 = slopes[i] * step
-    g1 = slopes[i + 1] * step
+    g0 = tangents[i]
+    g1 = tangents[i + 1]
     t2 = t * t
     t3 = t2 * t
     v = (2 * t3 - 3 * t2 + 1) * f0 + (t3 - 2 * t2 + t) * g0 + (-2 * t3 + 3 * t2) * f1 + (t3 - t2) * g1
-    dv = ((6 * t2 - 6 * t) * (f0 - f1) + (3 * t2 - 4 * t + 1) * g0 + (3 * t2 - 2 * t) * g1) / step
+    dv = ((6 * t2 - 6 * t) * (f0 - f1) + (3 * t2 - 4 * t + 1) * g0 + (3 * t2 - 2 * t) * g1) * inv_step
     return min(max(v, 0.0), 1.0), dv
 
 
 @numba.njit(cache=True, _nrt=False)
-def bspline2(coef, lo0, step0, lo1, step1, x0, x1):
+def bspline2(coef, lo0, inv0, lo1, inv1, x0, x1):
     """Value and gradient of a 2D tensor cubic B-spline with coefficients ``coef`` (n0, n1)."""
-    i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo0, step0, coef.shape[0])
-    i1, b0, b1, b2, b3, db0, db1, db2, db3 = _weights(x1, lo1, step1, coef.shape[1])
+    i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo0, inv0, coef.shape[0])
+    i1, b0, b1, b2, b3, db0, db1, db2, db3 = _weights(x1, lo1, inv1, coef.shape[1])
     wa = (a0, a1, a2, a3)
     dwa = (da0, da1, da2, da3)
     v = 0.0
@@ -82,11 +84,11 @@ def bspline2(coef, lo0, step0, lo1, step1, x0, x1):
 
 
 @numba.njit(cache=True, _nrt=False)
-def bspline3(coef, lo, step, x0, x1, x2):
-    """Value and gradient of a 3D tensor cubic B-spline; ``lo``, ``step`` of length 3."""
-    i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo[0], step[0], coef.shape[0])
-    i1, b0, b1, b2, b3, db0, db1, db2, db3 = _weights(x1, lo[1], step[1], coef.shape[1])
-    i2, c0, c1, c2, c3, dc0, dc1, dc2, dc3 = _weights(x2, lo[2], step[2], coef.shape[2])
+def bspline3(coef, lo, inv_step, x0, x1, x2):
+    """Value and gradient of a 3D tensor cubic B-spline; ``lo``, ``inv_step`` of length 3."""
+    i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo[0], inv_step[0], coef.shape[0])
+    i1, b0, b1, b2, b3, db0, db1, db2, db3 = _weights(x1, lo[1], inv_step[1], coef.shape[1])
+    i2, c0, c1, c2, c3, dc0, dc1, dc2, dc3 = _weights(x2, lo[2], inv_step[2], coef.shape[2])
     wa = (a0, a1, a2, a3)
     dwa = (da0, da1, da2, da3)
     wb = (b0, b1, b2, b3)

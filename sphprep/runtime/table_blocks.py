@@ -23,58 +23,59 @@ NO_TABLE, OCTANT, SHAPE = 0, 1, 2
 
 
 @numba.njit(cache=True, _nrt=False)
-def plane(plane_values, plane_slopes, plane_lo, plane_step, h, d):
+def plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, d):
     """(S1, dS1/dd) at signed distance d."""
-    v, g = hermite(plane_values, plane_slopes, plane_lo, plane_step, d / h)
-    return v, g / h
+    v, g = hermite(plane_values, plane_tangents, plane_lo, plane_inv_step, d * inv_h)
+    return v, g * inv_h
 
 
 @numba.njit(cache=True, _nrt=False)
-def edge(edge_beta, edge_sin_half, edge_cos_half, edge_slice, edge_generic, edge_generic_lo, edge_generic_step,
-         edge_slices, slice_lo, slice_step, plane_values, plane_slopes, plane_lo, plane_step, h, e, d1, d2):
-    """(S2, dS2/dd1, dS2/dd2) of scene edge e at plane distances d1, d2 (docs/tables-format.md)."""
-    u1 = d1 / h
-    u2 = d2 / h
+def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step,
+         edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e, d1, d2):
+    """(S2, dS2/dd1, dS2/dd2) of scene edge e at plane distances d1, d2 (docs/tables-format.md);
+    ``edge_inv_2sin``, ``edge_inv_2cos``: 1 / (2 sin(beta/2)) and 1 / (2 cos(beta/2)) per edge."""
+    u1 = d1 * inv_h
+    u2 = d2 * inv_h
     if u1 >= 1.0 or u2 >= 1.0:
         return 0.0, 0.0, 0.0
     if u1 <= -1.0:  # plane 1 covers the ball: only plane 2 is left
-        v, g = plane(plane_values, plane_slopes, plane_lo, plane_step, h, d2)
+        v, g = plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, d2)
         return v, 0.0, g
     if u2 <= -1.0:
-        v, g = plane(plane_values, plane_slopes, plane_lo, plane_step, h, d1)
+        v, g = plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, d1)
         return v, g, 0.0
     beta = edge_beta[e]
-    sa = max(edge_sin_half[e], 1e-300)
-    cb = max(edge_cos_half[e], 1e-300)
-    a = (u1 + u2) / (2.0 * sa)
-    b = (u1 - u2) / (2.0 * cb)
+    isa = edge_inv_2sin[e]
+    icb = edge_inv_2cos[e]
+    a = (u1 + u2) * isa
+    b = (u1 - u2) * icb
     sign_b = -1.0 if b < 0.0 else 1.0
     ac = min(max(a, -1.0), 1.0)
     bc = min(abs(b), 1.0)
     k = edge_slice[e]
     if k < 0:  # generic (beta, a, b) table
-        v, _, ga, gb = bspline3(edge_generic, edge_generic_lo, edge_generic_step,
+        v, _, ga, gb = bspline3(edge_generic, edge_generic_lo, edge_generic_inv_step,
                                 min(max(beta, 0.0), math.pi), ac, bc)
     else:
-        v, ga, gb = bspline2(edge_slices[k], slice_lo[k, 0], slice_step[k, 0],
-                             slice_lo[k, 1], slice_step[k, 1], ac, bc)
+        v, ga, gb = bspline2(edge_slices[k], slice_lo[k, 0], slice_inv_step[k, 0],
+                             slice_lo[k, 1], slice_inv_step[k, 1], ac, bc)
     if ac != a:
         ga = 0.0
     gb = gb * sign_b if bc == abs(b) else 0.0
     v = min(max(v, 0.0), 1.0)
-    g1 = (ga / (2.0 * sa) + gb / (2.0 * cb)) / h
-    g2 = (ga / (2.0 * sa) - gb / (2.0 * cb)) / h
+    g1 = (ga * isa + gb * icb) * inv_h
+    g2 = (ga * isa - gb * icb) * inv_h
     return v, g1, g2
 
 
 @numba.njit(cache=True, _nrt=False)
-def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_step,
-         vertex_shape, shape_radius, shapes, shape_lo, shape_step, h, s, x0, x1, x2):
+def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_inv_step,
+         vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, inv_h, s, x0, x1, x2):
     """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
     rot = vertex_rotation[s]
-    r0 = (x0 - vertex_position[s, 0]) / h
-    r1 = (x1 - vertex_position[s, 1]) / h
-    r2 = (x2 - vertex_position[s, 2]) / h
+    r0 = (x0 - vertex_position[s, 0]) * inv_h
+    r1 = (x1 - vertex_position[s, 1]) * inv_h
+    r2 = (x2 - vertex_position[s, 2]) * inv_h
     p0 = rot[0, 0] * r0 + rot[0, 1] * r1 + rot[0, 2] * r2
     p1 = rot[1, 0] * r0 + rot[1, 1] * r1 + rot[1, 2] * r2
     p2 = rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2
@@ -100,7 +101,7 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
             c0 = min(max(q0, -1.0), 1.0)
             c1 = min(max(q1, -1.0), 1.0)
             c2 = min(max(q2, -1.0), 1.0)
-            v, ga, gb, gc = bspline3(octant, octant_lo, octant_step, c0, c1, c2)
+            v, ga, gb, gc = bspline3(octant, octant_lo, octant_inv_step, c0, c1, c2)
             value += sign * v
             if c0 == q0:
                 l0 += sign * ga * m0
@@ -114,7 +115,7 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
         c0 = min(max(p0, -rad), rad)
         c1 = min(max(p1, -rad), rad)
         c2 = min(max(p2, -rad), rad)
-        value, ga, gb, gc = bspline3(shapes[k], shape_lo[k], shape_step[k], c0, c1, c2)
+        value, ga, gb, gc = bspline3(shapes[k], shape_lo[k], shape_inv_step[k], c0, c1, c2)
         if c0 == p0:
             l0 = ga
         if c1 == p1:
@@ -123,7 +124,7 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
             l2 = gc
     value = min(max(value, 0.0), 1.0)
     # local -> world: rot^T g, and 1/h for the units
-    w0 = (rot[0, 0] * l0 + rot[1, 0] * l1 + rot[2, 0] * l2) / h
-    w1 = (rot[0, 1] * l0 + rot[1, 1] * l1 + rot[2, 1] * l2) / h
-    w2 = (rot[0, 2] * l0 + rot[1, 2] * l1 + rot[2, 2] * l2) / h
+    w0 = (rot[0, 0] * l0 + rot[1, 0] * l1 + rot[2, 0] * l2) * inv_h
+    w1 = (rot[0, 1] * l0 + rot[1, 1] * l1 + rot[2, 1] * l2) * inv_h
+    w2 = (rot[0, 2] * l0 + rot[1, 2] * l1 + rot[2, 2] * l2) * inv_h
     return value, w0, w1, w2
