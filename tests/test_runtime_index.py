@@ -437,3 +437,29 @@ def test_side_beyond_h_in_near_cells(name, fluid):
     got = b.gamma(X)
     want = np.where(np.round(w) > 0.5, 0.0, 1.0)
     assert np.array_equal(got, want), (name, fluid, X[got != want][:5])
+
+
+@pytest.mark.parametrize("name", ["l_prism", "torus"])
+def test_near_cell_lists_give_the_bvh_answer(name):
+    """The near cells' triangle lists (farfield._cell_lists) replace the BVH query: the same
+    triangles in the same order, so bitwise the same gamma and gradient as the BVH alone
+    (the path a scene takes when its lists would exceed MAX_LIST_ENTRIES)."""
+    import trimesh
+    import sphprep
+    from sphprep.prep.scene import prepare_mesh
+    from sphprep.runtime.boundary import Boundary
+
+    V, F = _solid_meshes()[name]
+    h = 0.2 * float(np.ptp(V, axis=0).max())
+    sc = prepare_mesh(trimesh.Trimesh(V, F, process=False), h=h)
+    with_lists = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=1)
+    assert len(with_lists.model.cell_slots) > 0
+    state = with_lists.__getstate__()
+    state["model"] = state["model"]._replace(cell_start=np.zeros(0, np.int32), cell_slots=np.zeros(0, np.int32))
+    bvh_only = Boundary.__new__(Boundary)
+    bvh_only.__setstate__(state)
+    X = np.vstack([_near_surface_points(sc.vertices, sc.faces, 2000, 0.5 * h, RNG),
+                   RNG.uniform(V.min(0) - h, V.max(0) + h, (3000, 3))])
+    a, b = with_lists.evaluate(X), bvh_only.evaluate(X)
+    assert np.array_equal(a.gamma, b.gamma) and np.array_equal(a.gradient, b.gradient)
+    assert (a.gamma == 1.0).any() and ((a.gamma > 0.0) & (a.gamma < 1.0)).mean() > 0.3  # far and band particles

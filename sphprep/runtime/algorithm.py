@@ -26,7 +26,7 @@ import numpy as np
 from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import _ray2, closest_on_triangle9
-from .farfield import NEAR_FLUID, NEAR_SOLID, cell_state
+from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of
 from .exact_path import solid_fraction9
 
 #: paths, as reported per particle in the diagnostics
@@ -297,7 +297,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                    plane_tangents, plane_lo, plane_inv_step, edge_generic, edge_generic_lo, edge_generic_inv_step,
                    edge_slices, slice_lo, slice_inv_step, octant, octant_lo, octant_inv_step, shapes, shape_lo,
                    shape_inv_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
-                   edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, inv_h,
+                   edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, inv_h, cell_start, cell_slots,
                    tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
                    c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
@@ -324,14 +324,27 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
         x1 = RR[0, 1] * y0 + RR[1, 1] * y1 + RR[2, 1] * y2
         x2 = RR[0, 2] * y0 + RR[1, 2] * y1 + RR[2, 2] * y2
         while True:  # one pass; each outcome sets the r_* results and breaks
-            st = cell_state(grid_lo, grid_cell, grid_shape, grid_state, outside, x0, x1, x2)
+            cell = cell_of(grid_lo, grid_cell, grid_shape, x0, x1, x2)
+            st = outside if cell < 0 else grid_state[cell]
             if st >= 0:  # a far cell: no surface within h of any of its points
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = float(st), 0.0, 0.0, 0.0, FAR, 0, 0, 0, st == 1
                 break
 
             h2 = h * h
-            n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
-                                tri_item_hi, tri_order, x0, x1, x2, h, tri, stack)
+            if cell_start.shape[0] > 0:
+                # the near cell's list holds every triangle whose box can come within h of its points:
+                # the same box test as the BVH query, over a short contiguous list
+                n_cand = 0
+                cap = tri.shape[0]
+                for q in range(cell_start[cell], cell_start[cell + 1]):
+                    sl = cell_slots[q]
+                    if _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2:
+                        if n_cand < cap:
+                            tri[n_cand] = tri_order[sl]
+                        n_cand += 1
+            else:
+                n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
+                                    tri_item_hi, tri_order, x0, x1, x2, h, tri, stack)
             if n_cand > tri.shape[0]:
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, GROW, n_cand, 0, 0, False
                 break

@@ -47,9 +47,11 @@ def _seg9(px, py, pz, ax, ay, az, bx, by, bz):
     return dx * dx + dy * dy + dz * dz, code, qx, qy, qz
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _edges9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
-    """Best of the three edges (exact for any triangle whose closest point is on its boundary)."""
+    """Best of the three edges (exact for any triangle whose closest point is on its boundary).
+    A call, not inlined: only slivers and rounding ties come here, and two inlined copies made
+    closest_on_triangle9 the slowest function to compile."""
     best, cd, qx, qy, qz = _seg9(px, py, pz, ax, ay, az, bx, by, bz)
     k = 0 if cd == 0 else (0 if cd == 1 else 1)
     region = 1 if cd == 0 else 2

@@ -23,6 +23,10 @@ from .bvh import STACK, _inside9, ball_items, nearest_face
 #: upper bound on the number of grid cells (bytes of memory)
 MAX_CELLS = 1 << 21
 
+#: upper bound on the entries of the near cells' triangle lists (4 bytes each); a scene that would
+#: need more has no lists and every near particle queries the BVH
+MAX_LIST_ENTRIES = 1 << 23
+
 #: cell states: far cells hold the indicator; a near cell holds the side of its centre when every
 #: point of the cell lies within h of it (cell diagonal / 2 < h), else NEAR
 NEAR, NEAR_FLUID, NEAR_SOLID, FAR_FLUID, FAR_SOLID = -3, -2, -1, 0, 1
@@ -128,23 +132,73 @@ def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, 
     return state
 
 
+@numba.njit(cache=True)
+def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h, state,
+                max_entries):
+    """(start (cells + 1,) int32, slots int32): for each near cell the BVH slots of the triangles
+    whose box comes within h + half a cell diagonal of its centre, a superset of those within h
+    of any point of the cell; empty arrays when that takes more than ``max_entries``."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    n = nx * ny * nz
+    reach = h + 0.5 * math.sqrt(3.0) * cell
+    stack = np.empty(STACK, np.int64)
+    count = np.zeros(n, np.int64)
+    none = np.empty(0, np.int64)
+    total = 0
+    for c in range(n):
+        if state[c] >= 0:
+            continue
+        k = c % nz
+        j = (c // nz) % ny
+        i = c // (ny * nz)
+        count[c] = ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order,
+                              lo[0] + (i + 0.5) * cell, lo[1] + (j + 0.5) * cell, lo[2] + (k + 0.5) * cell, reach,
+                              none, stack)
+        total += count[c]
+        if total > max_entries:
+            return np.zeros(0, np.int32), np.zeros(0, np.int32)
+    start = np.zeros(n + 1, np.int32)
+    for c in range(n):
+        start[c + 1] = start[c] + count[c]
+    slot_of = np.empty(order.shape[0], np.int64)
+    for s in range(order.shape[0]):
+        slot_of[order[s]] = s
+    slots = np.empty(total, np.int32)
+    tri = np.empty(int(count.max()) if n else 0, np.int64)
+    for c in range(n):
+        if count[c] == 0:
+            continue
+        k = c % nz
+        j = (c // nz) % ny
+        i = c // (ny * nz)
+        m = ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order,
+                       lo[0] + (i + 0.5) * cell, lo[1] + (j + 0.5) * cell, lo[2] + (k + 0.5) * cell, reach, tri, stack)
+        for q in range(m):
+            slots[start[c] + q] = slot_of[tri[q]]
+    return start, slots
+
+
 def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
-    """(origin (3,), cell size, shape (3,) int64, state (cells,) int8) of the far-field grid."""
+    """(origin (3,), cell size, shape (3,) int64, state (cells,) int8, list starts (cells + 1,) int32,
+    list slots int32) of the far-field grid; the near cells' triangle lists replace the BVH query of
+    a particle in them (empty when over MAX_LIST_ENTRIES)."""
     V = np.asarray(V, dtype=np.float64)
     if len(F) == 0:
-        return np.zeros(3), 1.0, np.ones(3, np.int64), np.full(1, NEAR, np.int8)
+        return (np.zeros(3), 1.0, np.ones(3, np.int64), np.full(1, NEAR, np.int8), np.zeros(0, np.int32),
+                np.zeros(0, np.int32))
     lo, cell, shape = grid_for(V.min(axis=0), V.max(axis=0), h)
     near = _near_cells(*bvh, lo, cell, shape, h)
     state = _label_far(near, shape, lo, cell, *bvh, V, F, face_normal, edge_pn, vertex_pn, h)
-    return lo, float(cell), shape, state
+    start, slots = _cell_lists(*bvh, lo, cell, shape, h, state, MAX_LIST_ENTRIES)
+    return lo, float(cell), shape, state, start, slots
 
 
 @numba.njit(cache=True, inline="always")
-def cell_state(grid_lo, grid_cell, grid_shape, grid_state, outside, x0, x1, x2):
-    """The state of the point's cell (outside the grid: the value at infinity)."""
+def cell_of(grid_lo, grid_cell, grid_shape, x0, x1, x2):
+    """Index of the point's grid cell, -1 outside the grid."""
     i = math.floor((x0 - grid_lo[0]) / grid_cell)
     j = math.floor((x1 - grid_lo[1]) / grid_cell)
     k = math.floor((x2 - grid_lo[2]) / grid_cell)
     if i < 0 or j < 0 or k < 0 or i >= grid_shape[0] or j >= grid_shape[1] or k >= grid_shape[2]:
-        return outside
-    return grid_state[(i * grid_shape[1] + j) * grid_shape[2] + k]
+        return -1
+    return (i * grid_shape[1] + j) * grid_shape[2] + k

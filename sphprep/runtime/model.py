@@ -3,7 +3,8 @@
 :class:`Model` is a NamedTuple of plain numpy arrays and scalars, so it pickles as arrays (a
 dask worker or an MPI rank gets exactly this), and numba passes it to jitted code as one
 argument. Its memory grows with the number of triangles, facets, edges and vertices and with the
-table sizes only: there is no grid, nothing depends on h or on the size of the fluid domain.
+table sizes; the far-field grid and its near cells' triangle lists are a cache of bounded size
+(at most 2^21 cells, 5 bytes each, and 2^23 list entries), whatever h and the domain.
 """
 from __future__ import annotations
 
@@ -111,6 +112,9 @@ class Model(NamedTuple):
     # per vertex-cone entry: the sector's angle exceeds pi
     vertex_sector_reflex: np.ndarray
     inv_h: float
+    # near cells' candidate triangles (farfield._cell_lists): CSR over all cells, BVH slots
+    cell_start: np.ndarray
+    cell_slots: np.ndarray
 
     @property
     def nbytes(self) -> int:
@@ -296,8 +300,8 @@ def build_model(scene: Any, tables: Any) -> Model:
         1.0 / float(plane.grid_step[0]),
         edge_generic[0], eg_lo[0], eg_inv_step[0], edge_slices, slice_lo, slice_inv_step,
         octant[0], oct_lo[0], oct_inv_step[0], shapes, shape_lo, shape_inv_step, shape_radius,
-        *grid, outside,
+        *grid[:4], outside,
         0.5 / np.maximum(np.sin(0.5 * _f8(scene.edge_beta)), 1e-300),
         0.5 / np.maximum(np.cos(0.5 * _f8(scene.edge_beta)), 1e-300),
-        _f8(scene.vertex_sector_angle) > math.pi, 1.0 / h,
+        _f8(scene.vertex_sector_angle) > math.pi, 1.0 / h, grid[4], grid[5],
     )
