@@ -97,13 +97,17 @@ def real_section(quick, threads):
             ref = Reference(sc.vertices, sc.faces, h)
             p = band_points(trimesh.Trimesh(sc.vertices, sc.faces, process=False), h, 2000 if quick else 20000)
             t = best_time(lambda: b.evaluate(p))
+            # the same particles sorted by cell of side h, as an SPH code's neighbour search keeps them
+            key = np.floor((p - p.min(axis=0)) / h).astype(np.int64) @ np.array([1 << 42, 1 << 21, 1])
+            ps = np.ascontiguousarray(p[np.argsort(key)])
+            t_sorted = best_time(lambda: b.evaluate(ps))
             sub = p[:1000 if quick else 3000]
             tr = best_time(lambda: ref.evaluate(sub), repeat=1) / len(sub)
             g = b.evaluate(sub)
             want, wgrad = ref.evaluate(sub)
             us = t / len(p) * 1e6
             report("real", f"{name} h = {mult:g} edges", us_per_band_particle=us, reference_us=tr * 1e6,
-                   ratio=tr * 1e6 / us, max_error=float(np.abs(g.gamma - want).max()),
+                   ratio=tr * 1e6 / us, us_sorted_by_cell=t_sorted / len(p) * 1e6, max_error=float(np.abs(g.gamma - want).max()),
                    max_grad_error_h=float(np.abs(g.gradient - wgrad).max() * h),
                    exact_share=path_shares(b.diagnostics(p)["path"])["exact"])
 
@@ -176,18 +180,20 @@ import sphprep
 from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.boundary import Boundary
 sc = prepare_mesh(trimesh.creation.box(), fluid="inside", h=0.2)
-b = Boundary(sc, sphprep.default_tables("poly6", h=0.2))
+tabs = sphprep.default_tables("poly6", h=0.2)
+tb = time.perf_counter()
+b = Boundary(sc, tabs)
 t1 = time.perf_counter()
 b.evaluate(np.random.default_rng(0).uniform(-0.5, 0.5, (100, 3)), diagnostics=True)
-print(time.perf_counter() - t1)
+print(t1 - tb, time.perf_counter() - t1)
 """
     with tempfile.TemporaryDirectory() as cache:
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        first = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                     check=True).stdout.split()[-1])
-        second = float(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                                      check=True).stdout.split()[-1])
-    report("compile", "first evaluate() call", fresh_cache_s=first, cached_s=second)
+        runs = [[float(v) for v in subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                                   text=True, check=True).stdout.split()[-2:]] for _ in range(2)]
+    # the build compiles the index and far-field code, the first evaluate() call the per-particle code
+    report("compile", "first evaluate() call", fresh_cache_s=runs[0][1], cached_s=runs[1][1],
+           build_fresh_cache_s=runs[0][0], build_cached_s=runs[1][0])
 
 
 def tank_section(quick, threads):
