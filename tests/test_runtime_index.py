@@ -453,9 +453,15 @@ def test_near_cell_lists_give_the_bvh_answer(name):
     h = 0.2 * float(np.ptp(V, axis=0).max())
     sc = prepare_mesh(trimesh.Trimesh(V, F, process=False), h=h)
     with_lists = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=1)
-    assert len(with_lists.model.cell_slots) > 0
+    m = with_lists.model
+    assert len(m.cell_slots) > 0
+    # the packed rank index counts the near cells before each near cell
+    from sphprep.runtime.farfield import near_rank
+    near = np.flatnonzero(m.grid_state < 0)
+    assert [near_rank(m.cell_index, int(c)) for c in near] == list(range(len(near)))
     state = with_lists.__getstate__()
-    state["model"] = state["model"]._replace(cell_start=np.zeros(0, np.int32), cell_slots=np.zeros(0, np.int32))
+    state["model"] = state["model"]._replace(cell_index=np.zeros(0, np.int64), cell_start=np.zeros(0, np.int32),
+                                                    cell_slots=np.zeros(0, np.int32))
     bvh_only = Boundary.__new__(Boundary)
     bvh_only.__setstate__(state)
     X = np.vstack([_near_surface_points(sc.vertices, sc.faces, 2000, 0.5 * h, RNG),

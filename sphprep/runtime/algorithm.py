@@ -26,7 +26,7 @@ import numpy as np
 from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import _ray2, closest_on_triangle9
-from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of
+from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of, near_rank
 from .exact_path import solid_fraction9
 
 #: paths, as reported per particle in the diagnostics
@@ -297,7 +297,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                    plane_tangents, plane_lo, plane_inv_step, edge_generic, edge_generic_lo, edge_generic_inv_step,
                    edge_slices, slice_lo, slice_inv_step, octant, octant_lo, octant_inv_step, shapes, shape_lo,
                    shape_inv_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
-                   edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, inv_h, cell_start, cell_slots,
+                   edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, inv_h, cell_index, cell_start,
+                   cell_slots,
                    tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
                    c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
@@ -331,12 +332,13 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 break
 
             h2 = h * h
-            if cell_start.shape[0] > 0:
+            if cell_index.shape[0] > 0:
                 # the near cell's list holds every triangle whose box can come within h of its points:
                 # the same box test as the BVH query, over a short contiguous list
                 n_cand = 0
                 cap = tri.shape[0]
-                for q in range(cell_start[cell], cell_start[cell + 1]):
+                rank = near_rank(cell_index, cell)
+                for q in range(cell_start[rank], cell_start[rank + 1]):
                     sl = cell_slots[q]
                     if _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2:
                         if n_cand < cap:

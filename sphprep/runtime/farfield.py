@@ -135,9 +135,11 @@ def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, 
 @numba.njit(cache=True)
 def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h, state,
                 max_entries):
-    """(start (cells + 1,) int32, slots int32): for each near cell the BVH slots of the triangles
-    whose box comes within h + half a cell diagonal of its centre, a superset of those within h
-    of any point of the cell; empty arrays when that takes more than ``max_entries``."""
+    """(index (ceil(cells / 32),) int64, start (near cells + 1,) int32, slots int32): for each near
+    cell the BVH slots of the triangles whose box comes within h + half a cell diagonal of its
+    centre, a superset of those within h of any point of the cell; empty arrays when that takes
+    more than ``max_entries``. ``index`` packs, per 32 cells, the rank of their first near cell
+    (high 32 bits) and a bit per near cell (low 32 bits): :func:`near_rank`."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     n = nx * ny * nz
     reach = h + 0.5 * math.sqrt(3.0) * cell
@@ -156,16 +158,30 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
                               none, stack)
         total += count[c]
         if total > max_entries:
-            return np.zeros(0, np.int32), np.zeros(0, np.int32)
-    start = np.zeros(n + 1, np.int32)
+            return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
+    index = np.zeros((n + 31) // 32, np.int64)
+    rank = 0
     for c in range(n):
-        start[c + 1] = start[c] + count[c]
+        if c % 32 == 0:
+            index[c // 32] = rank << 32
+        if state[c] < 0:
+            index[c // 32] |= 1 << (c % 32)
+            rank += 1
+    start = np.zeros(rank + 1, np.int32)
+    r = 0
+    for c in range(n):
+        if state[c] < 0:
+            start[r + 1] = start[r] + count[c]
+            r += 1
     slot_of = np.empty(order.shape[0], np.int64)
     for s in range(order.shape[0]):
         slot_of[order[s]] = s
     slots = np.empty(total, np.int32)
     tri = np.empty(int(count.max()) if n else 0, np.int64)
+    r = -1
     for c in range(n):
+        if state[c] < 0:
+            r += 1
         if count[c] == 0:
             continue
         k = c % nz
@@ -174,23 +190,34 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
         m = ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order,
                        lo[0] + (i + 0.5) * cell, lo[1] + (j + 0.5) * cell, lo[2] + (k + 0.5) * cell, reach, tri, stack)
         for q in range(m):
-            slots[start[c] + q] = slot_of[tri[q]]
-    return start, slots
+            slots[start[r] + q] = slot_of[tri[q]]
+    return index, start, slots
+
+
+@numba.njit(cache=True, inline="always")
+def near_rank(index, cell):
+    """Rank of near cell ``cell`` among the near cells (its list is start[rank]:start[rank + 1])."""
+    word = index[cell >> 5]
+    x = word & ((1 << (cell & 31)) - 1)  # the near cells before it in its block of 32
+    x = x - ((x >> 1) & 0x55555555)  # popcount of a 32-bit value (no sign bits involved)
+    x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
+    x = (x + (x >> 4)) & 0x0F0F0F0F
+    return (word >> 32) + (((x * 0x01010101) & 0xFFFFFFFF) >> 24)
 
 
 def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
-    """(origin (3,), cell size, shape (3,) int64, state (cells,) int8, list starts (cells + 1,) int32,
-    list slots int32) of the far-field grid; the near cells' triangle lists replace the BVH query of
+    """(origin (3,), cell size, shape (3,) int64, state (cells,) int8, and the near cells' lists:
+    rank index, starts, slots (:func:`_cell_lists`)) of the far-field grid; the near cells' triangle lists replace the BVH query of
     a particle in them (empty when over MAX_LIST_ENTRIES)."""
     V = np.asarray(V, dtype=np.float64)
     if len(F) == 0:
-        return (np.zeros(3), 1.0, np.ones(3, np.int64), np.full(1, NEAR, np.int8), np.zeros(0, np.int32),
-                np.zeros(0, np.int32))
+        return (np.zeros(3), 1.0, np.ones(3, np.int64), np.full(1, NEAR, np.int8), np.zeros(0, np.int64),
+                np.zeros(0, np.int32), np.zeros(0, np.int32))
     lo, cell, shape = grid_for(V.min(axis=0), V.max(axis=0), h)
     near = _near_cells(*bvh, lo, cell, shape, h)
     state = _label_far(near, shape, lo, cell, *bvh, V, F, face_normal, edge_pn, vertex_pn, h)
-    start, slots = _cell_lists(*bvh, lo, cell, shape, h, state, MAX_LIST_ENTRIES)
-    return lo, float(cell), shape, state, start, slots
+    index, start, slots = _cell_lists(*bvh, lo, cell, shape, h, state, MAX_LIST_ENTRIES)
+    return lo, float(cell), shape, state, index, start, slots
 
 
 @numba.njit(cache=True, inline="always")
