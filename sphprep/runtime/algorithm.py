@@ -1,8 +1,10 @@
-"""Algorithm 1 for one particle, compiled, with the choice between the table path and the exact path.
+"""Algorithm 1 per particle, compiled, with the choice between the table path and the exact path.
 
-``gamma_point(m, x0, x1, x2, work)`` is the whole per-particle computation (docs/runtime.md):
+:func:`evaluate_block` runs the whole per-particle computation (docs/runtime.md §2) over a block:
 
-1. the triangles within h of x, from the BVH; none: gamma' is the solid indicator (path FAR);
+1. the far-field cell: a far cell answers at once; otherwise the triangles within h of x, from
+   the near cell's list (or the BVH); none: the side of the cell's centre or of the nearest
+   triangle (path FAR);
 2. the side of x (solid or fluid) from the nearest of them and its pseudo-normal;
 3. the active facets, shared edges and vertex residuals; the TABLE path serves x when every
    vertex in reach has a residual table, the active facets form one sheet, none of them is
@@ -11,9 +13,10 @@
 4. TABLE: the net form of docs/method.md §4 from the particle's own side, plus the vertex
    residuals C_v = |cone_v| - core_v (§5), each core formed with the same rules.
 
-``m`` is the :class:`~sphprep.runtime.model.Model` (plain arrays), ``work`` a :class:`Work` of
-scratch arrays owned by the calling thread (``evaluate.new_work``). A solver's own ``@njit`` loop may call
-:func:`gamma_point` directly (README, "Calling the runtime from compiled code").
+Its arguments are the :class:`~sphprep.runtime.model.Model`'s fields and a :class:`Work` of
+scratch arrays owned by the calling thread (``evaluate.new_work``), all plain arrays. A solver's
+own ``@njit`` loop calls it through ``evaluate.gamma_into`` (README, "Calling the runtime from
+compiled code").
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Arrays of particles through :func:`~sphprep.runtime.algorithm.point`, on all threads.
+"""Arrays of particles through :func:`~sphprep.runtime.algorithm.evaluate_block`, on all threads.
 
 :func:`gamma_into` (compiled, callable from a solver's own ``@numba.njit`` code) fills
 caller-owned output arrays for a range of particles: gamma (clamped to [0, 1]), optionally its
