@@ -93,7 +93,7 @@ def _root(label, i):
     return i
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, _nrt=False)
 def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
     """Squared distance to the infinite sector at apex a swept from ray r0 to r1 about nrm
     (counter-clockwise; ``reflex``: the sweep exceeds pi). Sign tests, no atan2."""
