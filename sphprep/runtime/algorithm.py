@@ -113,8 +113,8 @@ def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
 @numba.njit(cache=True, _nrt=False)
 def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
               vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
-              edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents,
-              plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
+              edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
+              plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
               c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv):
     """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``.
 
@@ -168,9 +168,8 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
             v0, v1, v2 = edg_gv[cached, 0], edg_gv[cached, 1], edg_gv[cached, 2]
         else:
             s2, d1, d2 = edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo,
-                              edge_generic_inv_step, edge_slices,
-                              slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e,
-                              sf * c_d[kp], sf * c_d[k])
+                              edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
+                              plane_tangents, plane_lo, plane_inv_step, inv_h, e, sf * c_d[kp], sf * c_d[k])
             na = facet_normal[vertex_facets[j0 + kp]]
             nb = facet_normal[vertex_facets[j0 + k]]
             v0 = d1 * na[0] + d2 * nb[0]
@@ -300,8 +299,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                    plane_tangents, plane_lo, plane_inv_step, edge_generic, edge_generic_lo, edge_generic_inv_step,
                    edge_slices, slice_lo, slice_inv_step, octant, octant_lo, octant_inv_step, shapes, shape_lo,
                    shape_inv_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
-                   edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, inv_h, cell_index, cell_start,
-                   cell_slots,
+                   edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, cell_index, cell_start, cell_slots,
                    tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
                    c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
@@ -319,6 +317,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
     want_diag = out_path.shape[0] == n_pts
     RR = rotation
     TT = translation
+    inv_h = 1.0 / h
     for ip in range(start, stop):
         # body frame: R^T (x - t)
         y0 = points[ip, 0] - TT[0]
@@ -381,15 +380,11 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     if d2 < best:
                         best = d2
                         bf, br, bk, bqx, bqy, bqz = t, region, k, qx, qy, qz
-            if n_kept == 0 and (st == NEAR_FLUID or st == NEAR_SOLID):
-                # no surface within h, and the cell's centre lies within h: the centre's side
-                inside = st == NEAR_SOLID
-                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
-                        1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
-                break
-            if n_kept == 0:
-                # no surface within h: the side of the nearest triangle. The cell is a near cell of the
-                # far-field grid, so a triangle lies within h + a cell diagonal: search that ball first
+            centre_known = st == NEAR_FLUID or st == NEAR_SOLID
+            if n_kept == 0 and not centre_known:
+                # no surface within h, in a cell too coarse to know its centre's side: the side of the
+                # nearest triangle. The cell is a near cell of the far-field grid, so a triangle lies
+                # within h + a cell diagonal: search that ball first
                 bound = h + 1.75 * grid_cell
                 bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
                                                                tri_node_count, tri_item_lo, tri_item_hi, tri_order,
@@ -400,13 +395,16 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                                                                    tri_node_count, tri_item_lo, tri_item_hi,
                                                                    tri_order, vertices, faces, x0, x1, x2, np.inf,
                                                                    stack, stack_d2)
+            if n_kept == 0 and centre_known:
+                # no surface within h, and the cell's centre lies within h of x: the centre's side
+                inside = st == NEAR_SOLID
+            else:
                 inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
                                   vertex_pseudonormal, faces)
+            if n_kept == 0:
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
                         1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
                 break
-            inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
-                              vertex_pseudonormal, faces)
 
             # vertices whose residual reaches x; one without a table sends x to the exact path
             exact = False
@@ -569,14 +567,12 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             n_res = 0
             for i in range(nv):
                 s = vsel[i]
-                core, c0, c1, c2, active, ambiguous = cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets,
-                                                     vertex_rays, vertex_sector_reflex, vertex_edges, edge_convex,
-                                                     edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice,
-                                                     edge_generic, edge_generic_lo, edge_generic_inv_step,
-                                                     edge_slices, slice_lo, slice_inv_step, plane_values,
-                                                     plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
-                                                     c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1,
-                                                     fac_ds1, edg, ne, edg_s2, edg_gv)
+                core, c0, c1, c2, active, ambiguous = cone_core(
+                    vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
+                    vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
+                    edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
+                    plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
+                    c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv)
                 if ambiguous:
                     at_h = True
                     break

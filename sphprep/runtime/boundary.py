@@ -159,7 +159,8 @@ class Boundary:
             else:
                 gg = np.empty((0, 3))
             if diagnostics:
-                dp, dn, de, dv, di = (diag[key][start:stop] for key in ("path", "planes", "edges", "vertices", "inside"))
+                dp, dn, de, dv, di = (diag[key][start:stop]
+                                      for key in ("path", "planes", "edges", "vertices", "inside"))
             else:
                 dp, dn, de, dv, di = (np.empty(0, np.int8), np.empty(0, np.int32), np.empty(0, np.int32),
                                       np.empty(0, np.int32), np.empty(0, np.bool_))

@@ -20,7 +20,7 @@ import numpy as np
 
 from .bvh import STACK, _inside9, ball_items, nearest_face
 
-#: upper bound on the number of grid cells (bytes of memory)
+#: upper bound on the number of grid cells (a byte of state each, plus the near-cell index)
 MAX_CELLS = 1 << 21
 
 #: upper bound on the entries of the near cells' triangle lists (4 bytes each); a scene that would
@@ -46,12 +46,13 @@ def grid_for(lo: np.ndarray, hi: np.ndarray, h: float) -> tuple[np.ndarray, floa
 
 
 @numba.njit(cache=True)
-def _near_cells(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h):
-    """1 where some triangle's box comes within h + half a cell diagonal of the cell centre."""
+def _near_counts(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h):
+    """Per cell, how many triangle boxes come within h + half a cell diagonal of its centre (near
+    cells: > 0; the counts size the near cells' lists)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    near = np.zeros(nx * ny * nz, np.int8)
+    count = np.zeros(nx * ny * nz, np.int64)
     reach = h + 0.5 * math.sqrt(3.0) * cell
-    out = np.empty(1, np.int64)
+    none = np.empty(0, np.int64)
     stack = np.empty(STACK, np.int64)
     for i in range(nx):
         for j in range(ny):
@@ -59,10 +60,9 @@ def _near_cells(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
                 c0 = lo[0] + (i + 0.5) * cell
                 c1 = lo[1] + (j + 0.5) * cell
                 c2 = lo[2] + (k + 0.5) * cell
-                if ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, c0, c1, c2, reach,
-                              out, stack) > 0:
-                    near[(i * ny + j) * nz + k] = 1
-    return near
+                count[(i * ny + j) * nz + k] = ball_items(node_lo, node_hi, node_first, node_count, item_lo,
+                                                          item_hi, order, c0, c1, c2, reach, none, stack)
+    return count
 
 
 @numba.njit(cache=True)
@@ -134,31 +134,19 @@ def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, 
 
 @numba.njit(cache=True)
 def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h, state,
-                max_entries):
+                count, max_entries):
     """(index (ceil(cells / 32),) int64, start (near cells + 1,) int32, slots int32): for each near
-    cell the BVH slots of the triangles whose box comes within h + half a cell diagonal of its
-    centre, a superset of those within h of any point of the cell; empty arrays when that takes
-    more than ``max_entries``. ``index`` packs, per 32 cells, the rank of their first near cell
-    (high 32 bits) and a bit per near cell (low 32 bits): :func:`near_rank`."""
+    cell the BVH slots of the ``count[c]`` triangles whose box comes within h + half a cell diagonal
+    of its centre, a superset of those within h of any point of the cell; empty arrays when that
+    takes more than ``max_entries``. ``index`` packs, per 32 cells, the rank of their first near
+    cell (high 32 bits) and a bit per near cell (low 32 bits): :func:`near_rank`."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     n = nx * ny * nz
     reach = h + 0.5 * math.sqrt(3.0) * cell
     stack = np.empty(STACK, np.int64)
-    count = np.zeros(n, np.int64)
-    none = np.empty(0, np.int64)
-    total = 0
-    for c in range(n):
-        if state[c] >= 0:
-            continue
-        k = c % nz
-        j = (c // nz) % ny
-        i = c // (ny * nz)
-        count[c] = ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order,
-                              lo[0] + (i + 0.5) * cell, lo[1] + (j + 0.5) * cell, lo[2] + (k + 0.5) * cell, reach,
-                              none, stack)
-        total += count[c]
-        if total > max_entries:
-            return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
+    total = count.sum()
+    if total > max_entries:
+        return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
     index = np.zeros((n + 31) // 32, np.int64)
     rank = 0
     for c in range(n):
@@ -207,16 +195,16 @@ def near_rank(index, cell):
 
 def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
     """(origin (3,), cell size, shape (3,) int64, state (cells,) int8, and the near cells' lists:
-    rank index, starts, slots (:func:`_cell_lists`)) of the far-field grid; the near cells' triangle lists replace the BVH query of
-    a particle in them (empty when over MAX_LIST_ENTRIES)."""
+    rank index, starts, slots (:func:`_cell_lists`)) of the far-field grid; a near cell's triangle
+    list replaces the BVH query of a particle in it (no lists when over MAX_LIST_ENTRIES)."""
     V = np.asarray(V, dtype=np.float64)
     if len(F) == 0:
         return (np.zeros(3), 1.0, np.ones(3, np.int64), np.full(1, NEAR, np.int8), np.zeros(0, np.int64),
                 np.zeros(0, np.int32), np.zeros(0, np.int32))
     lo, cell, shape = grid_for(V.min(axis=0), V.max(axis=0), h)
-    near = _near_cells(*bvh, lo, cell, shape, h)
-    state = _label_far(near, shape, lo, cell, *bvh, V, F, face_normal, edge_pn, vertex_pn, h)
-    index, start, slots = _cell_lists(*bvh, lo, cell, shape, h, state, MAX_LIST_ENTRIES)
+    count = _near_counts(*bvh, lo, cell, shape, h)
+    state = _label_far((count > 0).astype(np.int8), shape, lo, cell, *bvh, V, F, face_normal, edge_pn, vertex_pn, h)
+    index, start, slots = _cell_lists(*bvh, lo, cell, shape, h, state, count, MAX_LIST_ENTRIES)
     return lo, float(cell), shape, state, index, start, slots
 
 

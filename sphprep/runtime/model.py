@@ -4,7 +4,8 @@
 dask worker or an MPI rank gets exactly this), and numba passes it to jitted code as one
 argument. Its memory grows with the number of triangles, facets, edges and vertices and with the
 table sizes; the far-field grid and its near cells' triangle lists are a cache of bounded size
-(at most 2^21 cells, a byte and a quarter each, and 2^23 list entries of 4 bytes), whatever h and the domain.
+(at most 2^21 cells, a byte and a quarter each, and 2^23 list entries of 4 bytes), whatever h and
+the domain.
 """
 from __future__ import annotations
 
@@ -111,11 +112,15 @@ class Model(NamedTuple):
     edge_inv_2cos: np.ndarray
     # per vertex-cone entry: the sector's angle exceeds pi
     vertex_sector_reflex: np.ndarray
-    inv_h: float
     # near cells' candidate triangles (farfield._cell_lists): rank index, CSR over near cells, BVH slots
     cell_index: np.ndarray
     cell_start: np.ndarray
     cell_slots: np.ndarray
+
+    @property
+    def inv_h(self) -> float:
+        """1 / h, as the table blocks take it (evaluate_block derives it once per block)."""
+        return 1.0 / self.h
 
     @property
     def nbytes(self) -> int:
@@ -304,5 +309,5 @@ def build_model(scene: Any, tables: Any) -> Model:
         *grid[:4], outside,
         0.5 / np.maximum(np.sin(0.5 * _f8(scene.edge_beta)), 1e-300),
         0.5 / np.maximum(np.cos(0.5 * _f8(scene.edge_beta)), 1e-300),
-        _f8(scene.vertex_sector_angle) > math.pi, 1.0 / h, grid[4], grid[5], grid[6],
+        _f8(scene.vertex_sector_angle) > math.pi, grid[4], grid[5], grid[6],
     )

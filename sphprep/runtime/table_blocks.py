@@ -31,7 +31,8 @@ def plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, d):
 
 @numba.njit(cache=True, _nrt=False)
 def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step,
-         edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e, d1, d2):
+         edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e,
+         d1, d2):
     """(S2, dS2/dd1, dS2/dd2) of scene edge e at plane distances d1, d2 (docs/tables-format.md);
     ``edge_inv_2sin``, ``edge_inv_2cos``: 1 / (2 sin(beta/2)) and 1 / (2 cos(beta/2)) per edge."""
     u1 = d1 * inv_h
