@@ -204,4 +204,4 @@ def test_readme_many_ranks_example_runs(tmp_path, capsys):
     _exec_in(tmp_path, _readme_block("rank, size"))
     rank, count, nbytes = capsys.readouterr().out.split()
     assert (int(rank), int(count)) == (0, 5625)
-    assert abs(int(nbytes) - 2.51e6) < 0.01e6  # the README's table
+    assert abs(int(nbytes) - 2.54e6) < 0.01e6  # the README's table

@@ -127,7 +127,9 @@ def test_thin_plate_slab_closed_form():
 
 def test_fandisk_non_planar_facets_are_exact(shared_meshes):
     """Fandisk's facets merged within the coplanar tolerance are not planar and its vertices are
-    not orthogonal: with generic tables every band particle takes the exact path (measured 4e-15)."""
+    not orthogonal: with generic tables band particles take the exact path (measured 4e-15), except
+    in clean cells of one planar facet or one edge between two (tests/test_clean_cells.py), which
+    get the tables' error."""
     sc0 = prepare_mesh(shared_meshes / "fandisk.obj", fluid="outside")
     V, F = sc0.vertices, sc0.faces
     edge = float(np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean())
@@ -143,7 +145,10 @@ def test_fandisk_non_planar_facets_are_exact(shared_meshes):
         err, gerr, r = errors(b, sc, pts, h)
         band = (r.gamma > 0) & (r.gamma < 1)
         assert band.sum() > 300
-        assert err.max() <= EXACT_TOL and gerr.max() <= 10 * EXACT_TOL
+        exact = r.diagnostics["path"] == EXACT
+        assert (exact & band).sum() > 0.8 * band.sum()
+        assert err[exact].max() <= EXACT_TOL and gerr[exact].max() <= 10 * EXACT_TOL
+        assert err.max() <= 1e-6 and gerr.max() <= 1e-5
 
 
 # ---- the table path: polyhedral scenes --------------------------------------------------------

@@ -460,6 +460,9 @@ def test_near_cell_lists_give_the_bvh_answer(name):
     near = np.flatnonzero(m.grid_state < 0)
     assert [near_rank(m.cell_index, int(c)) for c in near] == list(range(len(near)))
     state = with_lists.__getstate__()
+    # clean cells (tests/test_clean_cells.py) need the lists: off on both sides
+    state["model"] = state["model"]._replace(cell_clean=np.zeros(0, np.int32))
+    with_lists.__setstate__(state)
     state["model"] = state["model"]._replace(cell_index=np.zeros(0, np.int64), cell_start=np.zeros(0, np.int32),
                                                     cell_slots=np.zeros(0, np.int32))
     bvh_only = Boundary.__new__(Boundary)

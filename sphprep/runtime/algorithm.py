@@ -28,9 +28,10 @@ import numpy as np
 
 from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
-from .distance import _ray2, closest_on_triangle9
+from .distance import closest_on_triangle9, cone_features
 from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of, near_rank
 from .exact_path import solid_fraction9
+from .clean_cells import PLANE, WEDGE, clean_cone, clean_plane, clean_wedge
 
 #: paths, as reported per particle in the diagnostics
 FAR, TABLE, EXACT = 0, 1, 2
@@ -94,29 +95,13 @@ def _root(label, i):
 
 
 @numba.njit(cache=True, _nrt=False)
-def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
-    """Squared distance to the infinite sector at apex a swept from ray r0 to r1 about nrm
-    (counter-clockwise; ``reflex``: the sweep exceeds pi). Sign tests, no atan2."""
-    rx, ry, rz = x0 - a0, x1 - a1, x2 - a2
-    d = rx * nrm[0] + ry * nrm[1] + rz * nrm[2]
-    # (r0 x p) . n >= 0: p is counter-clockwise of r0; (p x r1) . n >= 0: clockwise of r1
-    c0 = (r0[1] * rz - r0[2] * ry) * nrm[0] + (r0[2] * rx - r0[0] * rz) * nrm[1] + (r0[0] * ry - r0[1] * rx) * nrm[2]
-    c1 = (ry * r1[2] - rz * r1[1]) * nrm[0] + (rz * r1[0] - rx * r1[2]) * nrm[1] + (rx * r1[1] - ry * r1[0]) * nrm[2]
-    within = (c0 >= 0.0 or c1 >= 0.0) if reflex else (c0 >= 0.0 and c1 >= 0.0)
-    if within:
-        return d * d
-    d0 = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
-    d1 = _ray2(x0, x1, x2, a0, a1, a2, r1[0], r1[1], r1[2])
-    return min(d0, d1)
-
-
-@numba.njit(cache=True, _nrt=False)
 def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
               vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
               edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
               plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
-              c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv):
-    """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``.
+              c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv, ready):
+    """The core sum (net form + sheet rule) of vertex s's own cone, from side ``flip``; ``ready``:
+    ``c_d``, ``c_sec``, ``c_ray`` already hold x's :func:`~sphprep.runtime.distance.cone_features`.
 
     Returns (side value, gradient, some sector active, some feature at distance h (to rounding):
     then nothing else is meaningful and the caller takes the exact path). Mirrors the scene-level sum exactly,
@@ -129,16 +114,12 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
     n = vertex_offsets[s + 1] - j0
     a0, a1, a2 = vertex_position[s, 0], vertex_position[s, 1], vertex_position[s, 2]
     sf = -1.0 if flip else 1.0
+    if not ready:
+        cone_features(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
+                      s, x0, x1, x2, c_d, c_sec, c_ray)
     n_act = 0
     behind = False
     for k in range(n):
-        j = j0 + k
-        nrm = facet_normal[vertex_facets[j]]
-        c_d[k] = (x0 - a0) * nrm[0] + (x1 - a1) * nrm[1] + (x2 - a2) * nrm[2]
-        r0 = vertex_rays[j]
-        r1 = vertex_rays[j0 + (k + 1) % n]
-        c_sec[k] = _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, vertex_sector_reflex[j])
-        c_ray[k] = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
         c_w[k] = 1.0
         c_lab[k] = k
         if abs(c_sec[k] - h2) <= AT_H * h2 or abs(c_ray[k] - h2) <= AT_H * h2:
@@ -155,7 +136,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
     g2 = 0.0
     # rays: ray k lies between sector k-1 and sector k; it counts when both sectors are active
     for k in range(n):
-        kp = (k - 1 + n) % n
+        kp = k - 1 if k > 0 else n - 1
         c_link[k] = c_ray[k] < h2 and c_sec[k] < h2 and c_sec[kp] < h2 and n > 1
         if not c_link[k]:
             continue
@@ -226,7 +207,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
                     rd = c_ray[q]
                     rk = q
             if rk >= 0 and math.sqrt(rd) <= math.sqrt(sd) * (1.0 + 1e-9) + 1e-300:
-                da = c_d[(rk - 1 + n) % n] < 0.0
+                da = c_d[rk - 1 if rk > 0 else n - 1] < 0.0
                 db = c_d[rk] < 0.0
                 if edge_convex[vertex_edges[j0 + rk]]:
                     inside_sheet = da and db
@@ -300,7 +281,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                    edge_slices, slice_lo, slice_inv_step, octant, octant_lo, octant_inv_step, shapes, shape_lo,
                    shape_inv_step, shape_radius, grid_lo, grid_cell, grid_shape, grid_state, outside,
                    edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, cell_index, cell_start, cell_slots,
-                   tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
+                   cell_clean, tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
                    c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
                    points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
                    out_edges, out_vertices, out_inside):
@@ -335,11 +316,51 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
 
             h2 = h * h
             if cell_index.shape[0] > 0:
+                rank = near_rank(cell_index, cell)
+                code = cell_clean[rank] if cell_clean.shape[0] > 0 else 0
+                if code != 0:
+                    # one plane, wedge or cone within h of the whole cell: answered from it alone.
+                    # Three functions, each given only its arrays: numba passes every array as 7-11
+                    # words, and pushing them all costs more than a plane lookup
+                    kind = code & 3
+                    s = code >> 2
+                    if kind == PLANE:
+                        ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_plane(
+                            facet_normal, facet_offset, plane_values, plane_tangents, plane_lo, plane_inv_step, h,
+                            inv_h, s, x0, x1, x2)
+                    elif kind == WEDGE:
+                        ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_wedge(
+                            facet_normal, facet_offset, edge_facets, edge_points, edge_convex, edge_beta,
+                            edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo,
+                            edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
+                            plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2)
+                    else:
+                        ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_cone(
+                            vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle,
+                            vertex_sector_reflex, vertex_reach, vertex_kind, vertex_rotation, vertex_octants,
+                            facet_normal, octant, octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes,
+                            shape_lo, shape_inv_step, h, inv_h, s, x0, x1, x2, c_d, c_sec, c_ray, want_diag)
+                    if ok:
+                        r_p = TABLE if active else FAR
+                        break
+                    if active:
+                        # a cone cell beyond the reach of v's table: there C_v = 0 and gamma' is v's core
+                        core, c0, c1, c2, some, ambiguous = cone_core(
+                            vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays,
+                            vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos,
+                            edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo,
+                            slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0,
+                            x1, x2, r_ins, c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, np.int64(0), fac_s1, fac_ds1,
+                            edg, np.int64(0), edg_s2, edg_gv, True)
+                        if not ambiguous:
+                            if r_ins:
+                                core, c0, c1, c2 = 1.0 - core, -c0, -c1, -c2
+                            r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv = core, c0, c1, c2, TABLE, r_nf, r_ne, 0
+                            break
                 # the near cell's list holds every triangle whose box can come within h of its points:
                 # the same box test as the BVH query, over a short contiguous list
                 n_cand = 0
                 cap = tri.shape[0]
-                rank = near_rank(cell_index, cell)
                 for q in range(cell_start[rank], cell_start[rank + 1]):
                     sl = cell_slots[q]
                     if _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2:
@@ -572,7 +593,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
                     edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
                     plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
-                    c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv)
+                    c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv, False)
                 if ambiguous:
                     at_h = True
                     break

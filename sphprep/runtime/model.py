@@ -3,9 +3,9 @@
 :class:`Model` is a NamedTuple of plain numpy arrays and scalars, so it pickles as arrays (a
 dask worker or an MPI rank gets exactly this), and numba passes it to jitted code as one
 argument. Its memory grows with the number of triangles, facets, edges and vertices and with the
-table sizes; the far-field grid and its near cells' triangle lists are a cache of bounded size
-(at most 2^21 cells, a byte and a quarter each, and 2^23 list entries of 4 bytes), whatever h and
-the domain.
+table sizes; the far-field grid, its near cells' triangle lists and their clean-cell codes are a
+cache of bounded size (at most 2^21 cells, a byte and a quarter each, 4 bytes more per near cell,
+and 2^23 list entries of 4 bytes), whatever h and the domain.
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from ..scene_file import PLANAR_TOL, facet_deviation
 from .table_blocks import NO_TABLE, OCTANT, SHAPE
 from .bvh import BVH, build_bvh, triangle_boxes
 from .exact_path import KERNEL_IDS
+from .clean_cells import clean_cells
 from .farfield import FAR_FLUID, FAR_SOLID, far_field
 
 #: a vertex without a residual table sends particles within this radius (units of h, at least) to the
@@ -116,6 +117,8 @@ class Model(NamedTuple):
     cell_index: np.ndarray
     cell_start: np.ndarray
     cell_slots: np.ndarray
+    # per near cell: a clean cell's feature id * 4 + kind (clean_cells.py), or 0
+    cell_clean: np.ndarray
 
     @property
     def inv_h(self) -> float:
@@ -293,14 +296,18 @@ def build_model(scene: Any, tables: Any) -> Model:
     vertex_pn = _f8(scene.vertex_pseudonormal, (-1, 3))
     grid = far_field(tri, V, F, face_normal, edge_pn, vertex_pn, h)
     outside = FAR_SOLID if float(scene.signed_volume) < 0.0 else FAR_FLUID  # a container's solid is unbounded
+    edge_points = _f8(scene.edge_points, (-1, 2, 3))
+    vedges = _i8(scene.vertex_edges)
+    clean = clean_cells(*grid[:4], grid[5], grid[6], tri.order, V, F, face_facet, facet_exact, facet_edge_offsets,
+                        facet_edges, ef, edge_points, vpos, offs, vfac, vedges, kind, h)
     return Model(
         h, KERNEL_IDS[kernel], EXACT_COST,
         V, F, face_facet, face_normal, edge_pn, vertex_pn,
         *tri,
         fn, foff, facet_exact, facet_edge_offsets, facet_edges,
-        ef, _f8(scene.edge_points, (-1, 2, 3)), np.ascontiguousarray(scene.edge_convex, dtype=np.bool_),
+        ef, edge_points, np.ascontiguousarray(scene.edge_convex, dtype=np.bool_),
         _f8(scene.edge_beta), edge_slice,
-        vpos, offs, vfac, _i8(scene.vertex_edges), rays, _f8(scene.vertex_sector_angle), reach, kind, shape,
+        vpos, offs, vfac, vedges, rays, _f8(scene.vertex_sector_angle), reach, kind, shape,
         _f8(rotation), octants, *vtx,
         _f8(plane.values), _f8(plane.extra["slope"]) * float(plane.grid_step[0]), float(plane.grid_lo[0]),
         1.0 / float(plane.grid_step[0]),
@@ -309,5 +316,5 @@ def build_model(scene: Any, tables: Any) -> Model:
         *grid[:4], outside,
         0.5 / np.maximum(np.sin(0.5 * _f8(scene.edge_beta)), 1e-300),
         0.5 / np.maximum(np.cos(0.5 * _f8(scene.edge_beta)), 1e-300),
-        _f8(scene.vertex_sector_angle) > math.pi, grid[4], grid[5], grid[6],
+        _f8(scene.vertex_sector_angle) > math.pi, grid[4], grid[5], grid[6], clean,
     )

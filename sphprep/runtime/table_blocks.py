@@ -29,7 +29,7 @@ def plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, d):
     return v, g * inv_h
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step,
          edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e,
          d1, d2):
@@ -69,7 +69,7 @@ def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge
     return v, g1, g2
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")
 def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_inv_step,
          vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, inv_h, s, x0, x1, x2):
     """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
