@@ -63,8 +63,8 @@ def _cell_kinds(m, pts):
 def test_clean_cells_give_the_general_answer(name, tables):
     """In clean cells gamma, its gradient and the side agree with the general path to rounding
     where that path summed the same table terms, to the tables' own error elsewhere (it integrated
-    exactly, or added a vertex residual that is 0 there up to its table's error), and the error
-    against the exact reference is no larger than the general path's."""
+    exactly, or used other tables for the same value), and the error against the exact reference
+    is no larger than the general path's."""
     (V, F), fluid = MESHES[name]
     sc = prepare_mesh(trimesh.Trimesh(V, F, process=False), fluid=fluid, h=H)
     tabs = bake_tables(H, "poly6", scene=sc) if tables == "scene" else default_tables("poly6", h=H)
@@ -88,10 +88,12 @@ def test_clean_cells_give_the_general_answer(name, tables):
     if name.startswith("box"):
         for kind in (PLANE, WEDGE, CONE):
             assert (band & (kinds == kind)).sum() > 50, kind
-    # the same sum where the general path used the tables and added no vertex residual that the
-    # clean cell leaves out (a wedge cell can lie within a vertex's reach: C_v is 0 there to the
-    # table's error, which the clean cell does not add)
-    same_path = (c.diagnostics["path"] != EXACT) & ((kinds == CONE) | (c.diagnostics["vertices"] == 0))
+    # the same terms where the general path used the tables and, in plane and wedge cells, added
+    # no vertex residual (a wedge cell can lie within a vertex's reach: C_v is 0 there up to its
+    # table's error), in cone cells added v's (beyond its reach the clean cell takes |cone_v| from
+    # the table where the general path sums the core: equal up to the tables' errors)
+    with_residual = c.diagnostics["vertices"] > 0
+    same_path = (c.diagnostics["path"] != EXACT) & np.where(kinds == CONE, with_residual, ~with_residual)
     dg = np.abs(a.gamma - c.gamma)
     dgrad = np.linalg.norm(a.gradient - c.gradient, axis=1) * H
     assert dg[same_path].max() <= 1e-12 and dgrad[same_path].max() <= 1e-10

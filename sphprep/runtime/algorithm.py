@@ -337,14 +337,14 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     else:
                         ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_cone(
                             vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle,
-                            vertex_sector_reflex, vertex_reach, vertex_kind, vertex_rotation, vertex_octants,
+                            vertex_sector_reflex, vertex_kind, vertex_rotation, vertex_octants,
                             facet_normal, octant, octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes,
                             shape_lo, shape_inv_step, h, inv_h, s, x0, x1, x2, c_d, c_sec, c_ray, want_diag)
                     if ok:
                         r_p = TABLE if active else FAR
                         break
                     if active:
-                        # a cone cell beyond the reach of v's table: there C_v = 0 and gamma' is v's core
+                        # a cone cell beyond v's table (a shape table's cube): there C_v = 0, gamma' is v's core
                         core, c0, c1, c2, some, ambiguous = cone_core(
                             vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays,
                             vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos,

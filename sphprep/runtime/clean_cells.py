@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from .distance import closest_on_triangle9, cone_features
-from .table_blocks import NO_TABLE, cone, edge, plane
+from .table_blocks import NO_TABLE, cone, cone_covers, edge, plane
 
 #: cell kinds, in the low two bits of a near cell's code (the feature id is code >> 2)
 NOT_CLEAN, PLANE, WEDGE, CONE = 0, 1, 2, 3
@@ -158,7 +158,7 @@ def clean_cells(lo, cell, shape, state, start, slots, bvh_order, V, F, face_face
                           vertex_offsets, vertex_facets, vertex_edges, vertex_kind, h)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, inline="always")  # one call site
 def _cone_side(vertex_offsets, vertex_position, vertex_rays, vertex_facets, vertex_sector_angle, facet_normal, s,
                x0, x1, x2, c_d, c_sec, c_ray):
     """Solid side of x from vertex s's cone alone: the pseudo-normal of its nearest feature (a
@@ -295,20 +295,24 @@ def clean_wedge(facet_normal, facet_offset, edge_facets, edge_points, edge_conve
 
 @numba.njit(cache=True, _nrt=False)
 def clean_cone(vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle, vertex_sector_reflex,
-               vertex_reach, vertex_kind, vertex_rotation, vertex_octants, facet_normal, octant, octant_lo,
+               vertex_kind, vertex_rotation, vertex_octants, facet_normal, octant, octant_lo,
                octant_inv_step, vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, h, inv_h, i, x0, x1, x2,
                c_d, c_sec, c_ray, need_side):
     """As :func:`clean_plane`, in a CONE cell of shared vertex i: |cone_i| from its table. Not
-    settled beyond the vertex's reach, where C_v = 0 and gamma' is the vertex's core: "some feature
-    within h" is then set and the caller sums the core from side ``inside``, with ``c_d``, ``c_sec``
-    and ``c_ray`` holding x's cone features. ``need_side`` False: where the apex lies within h the
+    settled beyond the table's cube (a shape table), where gamma' is the vertex's core sum (C_v = 0
+    beyond the reach, which the cube contains): "some feature within h" is then set and the caller
+    sums the core from side ``inside``, with ``c_d``, ``c_sec`` and ``c_ray`` holding x's cone
+    features. ``need_side`` False: where the apex lies within h the
     side (diagnostics only) is not computed, and the counts of planes and edges are 0."""
     h2 = h * h
     j0 = vertex_offsets[i]
     n = vertex_offsets[i + 1] - j0
     a0, a1, a2 = vertex_position[i, 0], vertex_position[i, 1], vertex_position[i, 2]
     rx, ry, rz = x0 - a0, x1 - a1, x2 - a2
-    in_table = rx * rx + ry * ry + rz * rz < vertex_reach[i] ** 2  # else C_v = 0, as the general path has it
+    # gamma' = |cone_i| wherever its table holds it, also beyond the vertex's reach (where the
+    # general path sums the core instead: the same value, up to the tables' errors)
+    in_table = cone_covers(vertex_rotation, vertex_position, vertex_kind, vertex_shape, shape_radius, inv_h, i, x0, x1,
+                           x2)
     n_act = 0
     n_rays = 0
     inside = False

@@ -129,3 +129,19 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
     w1 = (rot[0, 1] * l0 + rot[1, 1] * l1 + rot[2, 1] * l2) * inv_h
     w2 = (rot[0, 2] * l0 + rot[1, 2] * l1 + rot[2, 2] * l2) * inv_h
     return value, w0, w1, w2
+
+
+@numba.njit(cache=True, _nrt=False)
+def cone_covers(vertex_rotation, vertex_position, vertex_kind, vertex_shape, shape_radius, inv_h, s, x0, x1, x2):
+    """Whether :func:`cone` is |cone_s| at x: everywhere for an octant vertex (its clamps are exact),
+    within the sampled cube of the local frame for a shape table."""
+    if vertex_kind[s] == OCTANT:
+        return True
+    rot = vertex_rotation[s]
+    r0 = (x0 - vertex_position[s, 0]) * inv_h
+    r1 = (x1 - vertex_position[s, 1]) * inv_h
+    r2 = (x2 - vertex_position[s, 2]) * inv_h
+    rad = shape_radius[vertex_shape[s]]
+    return (abs(rot[0, 0] * r0 + rot[0, 1] * r1 + rot[0, 2] * r2) <= rad
+            and abs(rot[1, 0] * r0 + rot[1, 1] * r1 + rot[1, 2] * r2) <= rad
+            and abs(rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2) <= rad)
