@@ -31,7 +31,7 @@ from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import closest_on_triangle9, cone_features
 from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of, near_rank
 from .exact_path import solid_fraction9
-from .clean_cells import PLANE, WEDGE, clean_cone, clean_plane, clean_wedge
+from .clean_cells import PLANE, SEES_ALL, WEDGE, clean_cone, clean_plane, clean_wedge
 
 #: paths, as reported per particle in the diagnostics
 FAR, TABLE, EXACT = 0, 1, 2
@@ -323,7 +323,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     # Three functions, each given only its arrays: numba passes every array as 7-11
                     # words, and pushing them all costs more than a plane lookup
                     kind = code & 3
-                    s = code >> 2
+                    s = code >> 3
                     if kind == PLANE:
                         ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_plane(
                             facet_normal, facet_offset, plane_values, plane_tangents, plane_lo, plane_inv_step, h,
@@ -339,7 +339,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                             vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle,
                             vertex_sector_reflex, vertex_kind, vertex_rotation, vertex_octants,
                             facet_normal, octant, octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes,
-                            shape_lo, shape_inv_step, h, inv_h, s, x0, x1, x2, c_d, c_sec, c_ray, want_diag)
+                            shape_lo, shape_inv_step, h, inv_h, s, x0, x1, x2, c_d, c_sec, c_ray, want_diag,
+                            code & SEES_ALL != 0)
                     if ok:
                         r_p = TABLE if active else FAR
                         break

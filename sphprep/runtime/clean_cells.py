@@ -26,8 +26,10 @@ import numpy as np
 from .distance import closest_on_triangle9, cone_features
 from .table_blocks import NO_TABLE, cone, cone_covers, edge, plane
 
-#: cell kinds, in the low two bits of a near cell's code (the feature id is code >> 2)
+#: cell kinds, in the low two bits of a near cell's code; bit 2 (SEES_ALL): every point of the cell
+#: lies within h of the surface; the feature id is code >> 3
 NOT_CLEAN, PLANE, WEDGE, CONE = 0, 1, 2, 3
+SEES_ALL = 4
 
 #: the facets and edges a cell may meet and still be clean (more: not clean)
 MAX_LOCAL = 16
@@ -55,8 +57,9 @@ def _segment_d2(c0, c1, c2, p0, p1):
 def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet, facet_exact, facet_edge_offsets,
                    facet_edges, edge_facets, edge_points, edge_vertices, vertex_position, vertex_offsets,
                    vertex_facets, vertex_edges, vertex_kind, h):
-    """(near cells,) int32 codes ``id * 4 + kind`` (module docstring), from the near cells' triangle
-    lists (farfield._cell_lists, whose boxes reach h + half a cell diagonal from each centre)."""
+    """(near cells,) int32 codes ``id * 8 + (SEES_ALL or 0) + kind`` (module docstring), from the
+    near cells' triangle lists (farfield._cell_lists, whose boxes reach h + half a cell diagonal
+    from each centre)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     out = np.zeros(max(start.shape[0] - 1, 0), np.int32)
     # the margin covers the rounding of a particle's cell index and of the distances below
@@ -76,11 +79,13 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
         i = c // (ny * nz)
         c0, c1, c2 = lo[0] + (i + 0.5) * cell, lo[1] + (j + 0.5) * cell, lo[2] + (k + 0.5) * cell
         nf = 0
+        nearest2 = np.inf
         for q in range(start[r], start[r + 1]):
             t = order[slots[q]]
             f = F[t]
             d2 = closest_on_triangle9(c0, c1, c2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1],
                                       V[f[1], 2], V[f[2], 0], V[f[2], 1], V[f[2], 2])[0]
+            nearest2 = min(nearest2, d2)
             p = face_facet[t]
             if d2 >= rho2 or _has(fac, nf, p):
                 continue
@@ -91,6 +96,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
             nf += 1
         if nf <= 0:
             continue
+        sees = SEES_ALL if math.sqrt(nearest2) + (inner - h) < h * (1.0 - 1e-7) else 0
         # a shared edge within D borders two facets with triangles within D: it is in their lists
         ne = 0
         for a in range(nf):
@@ -109,14 +115,14 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
             continue
         if ne == 0:
             if nf == 1:
-                out[r] = fac[0] * 4 + PLANE
+                out[r] = fac[0] * 8 + sees + PLANE
             continue
         e = edg[0]
         if ne == 1 and nf == 2 and _has(fac, 2, edge_facets[e, 0]) and _has(fac, 2, edge_facets[e, 1]):
             p0, p1 = edge_points[e, 0], edge_points[e, 1]
             if ((c0 - p0[0]) ** 2 + (c1 - p0[1]) ** 2 + (c2 - p0[2]) ** 2 >= rho2
                     and (c0 - p1[0]) ** 2 + (c1 - p1[1]) ** 2 + (c2 - p1[2]) ** 2 >= rho2):
-                out[r] = e * 4 + WEDGE
+                out[r] = e * 8 + sees + WEDGE
             continue
         for end in range(2):
             s = edge_vertices[e, end]
@@ -133,7 +139,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
                 own = own and _has(vertex_edges[vertex_offsets[s]:], vertex_offsets[s + 1] - vertex_offsets[s],
                                    edg[b])
             if own:
-                out[r] = s * 4 + CONE
+                out[r] = s * 8 + sees + CONE
                 break
     return out
 
@@ -142,7 +148,7 @@ def clean_cells(lo, cell, shape, state, start, slots, bvh_order, V, F, face_face
                 facet_edges, edge_facets, edge_points, vertex_position, vertex_offsets, vertex_facets, vertex_edges,
                 vertex_kind, h) -> np.ndarray:
     """The near cells' codes (:func:`classify_cells`); empty when the cells have no triangle lists."""
-    if len(start) == 0 or len(edge_facets) >= 1 << 29 or len(facet_edge_offsets) > 1 << 29:
+    if len(start) == 0 or max(len(edge_facets), len(facet_edge_offsets), len(vertex_position)) >= 1 << 28:
         return np.zeros(0, np.int32)
     # each shared edge's end vertices (-1 where an end is no shared vertex)
     edge_vertices = np.full((len(edge_facets), 2), -1, np.int64)
@@ -297,13 +303,14 @@ def clean_wedge(facet_normal, facet_offset, edge_facets, edge_points, edge_conve
 def clean_cone(vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle, vertex_sector_reflex,
                vertex_kind, vertex_rotation, vertex_octants, facet_normal, octant, octant_lo,
                octant_inv_step, vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, h, inv_h, i, x0, x1, x2,
-               c_d, c_sec, c_ray, need_side):
+               c_d, c_sec, c_ray, need_side, sees_all):
     """As :func:`clean_plane`, in a CONE cell of shared vertex i: |cone_i| from its table. Not
     settled beyond the table's cube (a shape table), where gamma' is the vertex's core sum (C_v = 0
     beyond the reach, which the cube contains): "some feature within h" is then set and the caller
     sums the core from side ``inside``, with ``c_d``, ``c_sec`` and ``c_ray`` holding x's cone
-    features. ``need_side`` False: where the apex lies within h the
-    side (diagnostics only) is not computed, and the counts of planes and edges are 0."""
+    features. ``need_side`` False: where x surely sees the cone (``sees_all``: its cell does, or
+    the apex lies within h) the side (diagnostics only) is not computed, and the counts of planes
+    and edges are 0."""
     h2 = h * h
     j0 = vertex_offsets[i]
     n = vertex_offsets[i + 1] - j0
@@ -316,8 +323,9 @@ def clean_cone(vertex_position, vertex_offsets, vertex_facets, vertex_rays, vert
     n_act = 0
     n_rays = 0
     inside = False
-    if need_side or rx * rx + ry * ry + rz * rz >= h2 or not in_table:
-        # (else the apex lies within h, so x sees the cone, and only the side, for diagnostics, needs more)
+    if need_side or not in_table or not (sees_all or rx * rx + ry * ry + rz * rz < h2):
+        # (else x sees the cone, its cell all does or the apex lies within h, and only the side, for
+        # diagnostics, needs more)
         cone_features(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
                       i, x0, x1, x2, c_d, c_sec, c_ray)
         for k in range(n):

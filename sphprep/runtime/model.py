@@ -117,7 +117,7 @@ class Model(NamedTuple):
     cell_index: np.ndarray
     cell_start: np.ndarray
     cell_slots: np.ndarray
-    # per near cell: a clean cell's feature id * 4 + kind (clean_cells.py), or 0
+    # per near cell: a clean cell's code, feature id * 8 + SEES_ALL bit + kind (clean_cells.py), or 0
     cell_clean: np.ndarray
 
     @property
