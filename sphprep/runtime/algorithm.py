@@ -352,7 +352,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                             edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo,
                             slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0,
                             x1, x2, r_ins, c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, np.int64(0), fac_s1, fac_ds1,
-                            edg, np.int64(0), edg_s2, edg_gv, True)
+                            edg, np.int64(0), edg_s2, edg_gv, np.bool_(True))
                         if not ambiguous:
                             if r_ins:
                                 core, c0, c1, c2 = 1.0 - core, -c0, -c1, -c2
@@ -374,8 +374,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             if n_cand > tri.shape[0]:
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, GROW, n_cand, 0, 0, False
                 break
-            # counters start as np.int64, not a literal 0: numba would compile the callees they reach
-            # (solid_fraction9, cone_core) once more for Literal[int](0) in its first typing pass
+            # counters start as np.int64, not a literal 0 (and flags as np.bool_): numba would compile
+            # the callees they reach (solid_fraction9, cone_core) once more for each literal type
             n_kept = np.int64(0)
             best = np.inf
             bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
@@ -594,7 +594,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
                     edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
                     plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
-                    c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv, False)
+                    c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv, np.bool_(False))
                 if ambiguous:
                     at_h = True
                     break

@@ -24,7 +24,9 @@ import numba
 import numpy as np
 
 from .distance import closest_on_triangle9, cone_features
-from .table_blocks import NO_TABLE, cone, cone_covers, edge, plane
+from .table_blocks import NO_TABLE, cone_covers, plane
+from .table_blocks import cone_inlined as cone
+from .table_blocks import edge_inlined as edge
 
 #: cell kinds, in the low two bits of a near cell's code; bit 2 (SEES_ALL): every point of the cell
 #: lies within h of the surface; the feature id is code >> 3

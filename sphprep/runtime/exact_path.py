@@ -496,8 +496,8 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
         if need_last:
             O = span - sphi0
             gri = _GRI[kid, 0]
-            R += (-d * (_GRSUM[kid] - _poly(kid, _GR, 0, ad)) + sgn * gri * (1.0 - ad)) * O
-            Wt += (_GWSUM[kid] - _poly(kid, _GW, 0, ad)) * O
+            R += (-d * (_GRSUM[kid] - _poly(kid, _GR, np.int64(0), ad)) + sgn * gri * (1.0 - ad)) * O
+            Wt += (_GWSUM[kid] - _poly(kid, _GW, np.int64(0), ad)) * O
     else:
         O1 = span - sphi1 if need_last else 0.0
         gri_l = _GRI[kid, nb - 1]
@@ -510,9 +510,9 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
         if pt == 0:
             O0 = span - sphi0 if need_inner else 0.0
             if O0 != O1:
-                ndG_1 = -d * _poly(kid, _GR, 1, ad) - sgn * _GRI[kid, 1]
+                ndG_1 = -d * _poly(kid, _GR, np.int64(1), ad) - sgn * _GRI[kid, 1]
                 R += (ndG_1 - ndG_pt) * (O0 - O1)
-                Wt += (_poly(kid, _GW, 1, ad) - GW_pt) * (O0 - O1)
+                Wt += (_poly(kid, _GW, np.int64(1), ad) - GW_pt) * (O0 - O1)
     return R, Wt, dist2
 
 

@@ -29,7 +29,7 @@ def plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, d):
     return v, g * inv_h
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@numba.njit(cache=True, _nrt=False)
 def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step,
          edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e,
          d1, d2):
@@ -69,7 +69,7 @@ def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge
     return v, g1, g2
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")
+@numba.njit(cache=True, _nrt=False)
 def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_inv_step,
          vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, inv_h, s, x0, x1, x2):
     """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
@@ -145,3 +145,10 @@ def cone_covers(vertex_rotation, vertex_position, vertex_kind, vertex_shape, sha
     return (abs(rot[0, 0] * r0 + rot[0, 1] * r1 + rot[0, 2] * r2) <= rad
             and abs(rot[1, 0] * r0 + rot[1, 1] * r1 + rot[1, 2] * r2) <= rad
             and abs(rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2) <= rad)
+
+
+# The clean cells' hot path inlines the edge and cone blocks: numba passes every array argument as
+# 7-11 words, and pushing the ~15 arrays of a call costs more than half a lookup (1 thread, box
+# edge and corner bands: 14 % and 15 %). The general path calls them, which compiles faster.
+edge_inlined = numba.njit(_nrt=False, inline="always")(edge.py_func)
+cone_inlined = numba.njit(_nrt=False, inline="always")(cone.py_func)
