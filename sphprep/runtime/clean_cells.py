@@ -9,12 +9,13 @@ diagonal holds the support of every particle in the cell. :func:`classify_cells`
 - CONE when a shared vertex v with a residual table lies in D and every facet and shared edge
   within D is v's own.
 
-Inside D the surface then is that half-plane pair or cone exactly (a facet's boundary within D
-runs only along the feature's edges), so :func:`clean_plane`, :func:`clean_wedge` and
-:func:`clean_cone` need no triangle search: S1 of one
-plane, the net form of one edge, or |cone_v| from its table (the scene's sum equals v's core
-there, so gamma' = core_v + C_v = |cone_v|). The side comes from the same feature's
-pseudo-normal. Anything the feature alone cannot settle goes back to the general path.
+Inside D the surface then is that plane, half-plane pair or cone exactly (a facet's boundary
+within D runs only along the feature's edges), so :func:`clean_plane`, :func:`clean_wedge` and
+:func:`clean_cone` need no triangle search: S1 of one plane, the net form of one edge, or
+|cone_v| from its table wherever the table holds it (the scene's sum equals v's core there, so
+gamma' = core_v + C_v = |cone_v|; docs/method.md §7 gives the accuracy this trades beyond v's
+reach). The side comes from the same feature's pseudo-normal. Anything the feature alone cannot
+settle goes back to the general path.
 """
 from __future__ import annotations
 
@@ -152,15 +153,15 @@ def clean_cells(lo, cell, shape, state, start, slots, bvh_order, V, F, face_face
     """The near cells' codes (:func:`classify_cells`); empty when the cells have no triangle lists."""
     if len(start) == 0 or max(len(edge_facets), len(facet_edge_offsets), len(vertex_position)) >= 1 << 28:
         return np.zeros(0, np.int32)
-    # each shared edge's end vertices (-1 where an end is no shared vertex)
+    # each shared edge's end vertices (-1 where an end is no shared vertex): every cone entry names
+    # its vertex and an edge, whose nearer end point is that vertex
     edge_vertices = np.full((len(edge_facets), 2), -1, np.int64)
-    for s in range(len(vertex_position)):
-        for j in range(vertex_offsets[s], vertex_offsets[s + 1]):
-            e = vertex_edges[j]
-            if e < 0:
-                continue
-            d = np.linalg.norm(edge_points[e] - vertex_position[s], axis=1)
-            edge_vertices[e, int(d[1] < d[0])] = s
+    owner = np.repeat(np.arange(len(vertex_position)), np.diff(vertex_offsets))
+    e = np.asarray(vertex_edges)
+    ok = e >= 0
+    owner, e = owner[ok], e[ok]
+    d = np.linalg.norm(edge_points[e] - vertex_position[owner][:, None, :], axis=2)
+    edge_vertices[e, (d[:, 1] < d[:, 0]).astype(np.int64)] = owner
     return classify_cells(lo, cell, shape, state, start, slots, bvh_order, V, F, face_facet, facet_exact,
                           facet_edge_offsets, facet_edges, edge_facets, edge_points, edge_vertices, vertex_position,
                           vertex_offsets, vertex_facets, vertex_edges, vertex_kind, h)
