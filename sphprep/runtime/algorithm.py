@@ -2,9 +2,9 @@
 
 :func:`evaluate_block` runs the whole per-particle computation (docs/runtime.md §2) over a block:
 
-1. the far-field cell: a far cell answers at once; otherwise the triangles within h of x, from
-   the near cell's list (or the BVH); none: the side of the cell's centre or of the nearest
-   triangle (path FAR);
+1. the far-field cell: a far cell answers at once, a clean near cell from its one plane, wedge
+   or cone (clean_cells.py); otherwise the triangles within h of x, from the near cell's list (or
+   the BVH); none: the side of the cell's centre or of the nearest triangle (path FAR);
 2. the side of x (solid or fluid) from the nearest of them and its pseudo-normal;
 3. the active facets, shared edges and vertex residuals; the TABLE path serves x when every
    vertex in reach has a residual table, the active facets form one sheet, none of them is
@@ -112,7 +112,6 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
     h2 = h * h
     j0 = vertex_offsets[s]
     n = vertex_offsets[s + 1] - j0
-    a0, a1, a2 = vertex_position[s, 0], vertex_position[s, 1], vertex_position[s, 2]
     sf = -1.0 if flip else 1.0
     if not ready:
         cone_features(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
