@@ -10,7 +10,9 @@ alternately (five rounds, best of each). It prints the ratio B/A (working tree o
 and the largest difference in gamma and in the gradient times h.
 
 Cases: ``wall``, ``edge``, ``corner`` (particles within h of a face, an edge, a corner of the unit
-box container, h = 0.05, scene tables), ``tank`` (10^6 uniform particles in it), ``bunny1``,
+box container, h = 0.05, scene tables), ``tank`` (10^6 uniform particles in it), ``plate`` (within
+h of both faces of a plate of thickness h/3: no clean cell, the general path), ``step`` (the
+bundled step tank's particles, 40 jittered copies), ``bunny1``,
 ``bunny4``, ``spot1``, ``spot4`` (band particles of ../shared/meshes at h = 1 or 4 mean edges,
 generic tables).
 """
@@ -55,6 +57,18 @@ def case(name: str, rng):
              "edge": lambda: np.c_[rng.uniform(2 * h, 1 - 2 * h, n), rng.uniform(0, h, (n, 2))],
              "corner": lambda: rng.uniform(0, h, (n, 3)),
              "tank": lambda: rng.uniform(0, 1, (10**6, 3))}[name]()
+        return h, sc, sphprep.bake_tables(h, "poly6", scene=sc), p
+    if name == "plate":  # the general path: both faces of a plate of thickness h/3 within h
+        h = 0.05
+        sc = prepare_mesh(trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, h / 3]]), fluid="outside", h=h)
+        n = 200_000
+        p = np.c_[rng.uniform(0.1, 0.9, (n, 2)), rng.uniform(-h, 4 * h / 3, n)]
+        return h, sc, sphprep.bake_tables(h, "poly6", scene=sc), p
+    if name == "step":  # the bundled step tank's particles (40 jittered copies), scene tables
+        h = 0.1
+        sc = prepare_mesh(str(ROOT / "examples" / "step_tank.obj"), fluid="inside", h=h)
+        x = np.load(ROOT / "examples" / "step_tank_particles.npy")
+        p = np.concatenate([x + rng.normal(scale=0.1 * h, size=x.shape) for _ in range(40)])
         return h, sc, sphprep.bake_tables(h, "poly6", scene=sc), p
     path = SHARED / {"bunny": "bunny.off", "spot": "spot.ply"}[name[:-1]]
     mesh = trimesh.load(path, force="mesh")
