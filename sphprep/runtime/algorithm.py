@@ -339,7 +339,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                             vertex_sector_reflex, vertex_kind, vertex_rotation, vertex_octants,
                             facet_normal, octant, octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes,
                             shape_lo, shape_inv_step, h, inv_h, s, x0, x1, x2, c_d, c_sec, c_ray, want_diag,
-                            code & SEES_ALL != 0)
+                            (code & SEES_ALL) != 0)
                     if ok:
                         r_p = TABLE if active else FAR
                         break

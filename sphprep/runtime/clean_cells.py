@@ -24,7 +24,7 @@ import math
 import numba
 import numpy as np
 
-from .distance import closest_on_triangle9, cone_features
+from .distance import _seg9, closest_on_triangle9, cone_features
 from .table_blocks import NO_TABLE, cone_covers, plane
 from .table_blocks import cone_inlined as cone
 from .table_blocks import edge_inlined as edge
@@ -44,16 +44,6 @@ def _has(items, n, value):
         if items[q] == value:
             return True
     return False
-
-
-@numba.njit(cache=True)
-def _segment_d2(c0, c1, c2, p0, p1):
-    ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
-    L2 = ux * ux + uy * uy + uz * uz
-    t = ((c0 - p0[0]) * ux + (c1 - p0[1]) * uy + (c2 - p0[2]) * uz) / L2 if L2 > 0 else 0.0
-    t = min(max(t, 0.0), 1.0)
-    dx, dy, dz = c0 - p0[0] - t * ux, c1 - p0[1] - t * uy, c2 - p0[2] - t * uz
-    return dx * dx + dy * dy + dz * dz
 
 
 @numba.njit(cache=True)
@@ -105,7 +95,8 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
         for a in range(nf):
             for q in range(facet_edge_offsets[fac[a]], facet_edge_offsets[fac[a] + 1]):
                 e = facet_edges[q]
-                if _has(edg, ne, e) or _segment_d2(c0, c1, c2, edge_points[e, 0], edge_points[e, 1]) >= rho2:
+                p0, p1 = edge_points[e, 0], edge_points[e, 1]
+                if _has(edg, ne, e) or _seg9(c0, c1, c2, p0[0], p0[1], p0[2], p1[0], p1[1], p1[2])[0] >= rho2:
                     continue
                 if ne == MAX_LOCAL:
                     ne = -1

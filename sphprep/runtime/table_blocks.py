@@ -69,17 +69,23 @@ def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge
     return v, g1, g2
 
 
+@numba.njit(cache=True, inline="always")
+def _local(vertex_rotation, vertex_position, inv_h, s, x0, x1, x2):
+    """x in vertex s's local frame, in units of h: rotation (x - apex) / h."""
+    rot = vertex_rotation[s]
+    r0 = (x0 - vertex_position[s, 0]) * inv_h
+    r1 = (x1 - vertex_position[s, 1]) * inv_h
+    r2 = (x2 - vertex_position[s, 2]) * inv_h
+    return (rot[0, 0] * r0 + rot[0, 1] * r1 + rot[0, 2] * r2, rot[1, 0] * r0 + rot[1, 1] * r1 + rot[1, 2] * r2,
+            rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2)
+
+
 @numba.njit(cache=True, _nrt=False)
 def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_inv_step,
          vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, inv_h, s, x0, x1, x2):
     """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
     rot = vertex_rotation[s]
-    r0 = (x0 - vertex_position[s, 0]) * inv_h
-    r1 = (x1 - vertex_position[s, 1]) * inv_h
-    r2 = (x2 - vertex_position[s, 2]) * inv_h
-    p0 = rot[0, 0] * r0 + rot[0, 1] * r1 + rot[0, 2] * r2
-    p1 = rot[1, 0] * r0 + rot[1, 1] * r1 + rot[1, 2] * r2
-    p2 = rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2
+    p0, p1, p2 = _local(vertex_rotation, vertex_position, inv_h, s, x0, x1, x2)
     l0 = 0.0
     l1 = 0.0
     l2 = 0.0
@@ -137,14 +143,9 @@ def cone_covers(vertex_rotation, vertex_position, vertex_kind, vertex_shape, sha
     within the sampled cube of the local frame for a shape table."""
     if vertex_kind[s] == OCTANT:
         return True
-    rot = vertex_rotation[s]
-    r0 = (x0 - vertex_position[s, 0]) * inv_h
-    r1 = (x1 - vertex_position[s, 1]) * inv_h
-    r2 = (x2 - vertex_position[s, 2]) * inv_h
+    p0, p1, p2 = _local(vertex_rotation, vertex_position, inv_h, s, x0, x1, x2)
     rad = shape_radius[vertex_shape[s]]
-    return (abs(rot[0, 0] * r0 + rot[0, 1] * r1 + rot[0, 2] * r2) <= rad
-            and abs(rot[1, 0] * r0 + rot[1, 1] * r1 + rot[1, 2] * r2) <= rad
-            and abs(rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2) <= rad)
+    return abs(p0) <= rad and abs(p1) <= rad and abs(p2) <= rad
 
 
 # The clean cells' hot path inlines the edge and cone blocks: numba passes every array argument as
