@@ -90,6 +90,35 @@ def test_a_folded_cap_is_refused_naming_the_edge():
         prepare_mesh((v, f))
 
 
+def _knife_prism(delta, length=8.0, leg=4.0):
+    """A solid wedge of opening angle ``delta`` (rad), its edge along z through the origin."""
+    c, s = leg * np.cos(0.5 * delta), leg * np.sin(0.5 * delta)
+    return meshgen.prism([(0.0, 0.0), (c, -s), (c, s)], length)
+
+
+def test_a_knife_edge_of_1e_6_rad_is_a_wedge_not_a_fold():
+    """The knife's faces are 4e-6 apart at their far ends, four times the weld tolerance (1e-7 of the
+    diagonal): a resolved wedge, and gamma there is the exact integral."""
+    h = 1.0
+    sc = prepare_mesh(_knife_prism(1e-6), h=h)
+    assert sc.summary()["shared_edges"]["total"] == 9
+    from sphprep import Boundary, bake_tables
+    pts = np.array([[x, y, 4.0] for x in (-0.5, -1e-3, 1e-7, 0.5, 2.0) for y in (-0.3, 1e-9, 0.2)])
+    got = Boundary(sc, bake_tables(h, "poly6", scene=sc)).gamma(pts)
+    want = reference.Reference(sc.vertices, sc.faces, h).gamma(pts)
+    assert np.abs(got - want).max() < 1e-9
+
+
+def test_a_fold_tilted_by_rounding_is_still_refused():
+    """The folded cap of the L prism with one cap vertex moved 1e-9 off its plane (float32-like
+    rounding, far below half the weld tolerance): the faces still lie on top of each other."""
+    v, f = _folded_l_prism()
+    v = v.copy()
+    v[9, 2] += 1e-9  # vertex 9 is in both folded pairs of faces
+    with pytest.raises(SphprepError, match=r"folds back on itself"):
+        prepare_mesh((v, f))
+
+
 def test_obj_with_zero_based_indices_is_refused(tmp_path):
     path = tmp_path / "zero.obj"
     path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 0 2 1\nf 0 1 3\nf 0 3 2\nf 1 2 3\n")

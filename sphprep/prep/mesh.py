@@ -42,8 +42,10 @@ DEFAULT_WELD_TOL_REL = 1e-7
 #: most this fraction of the bounding-box diagonal: round-off, not a length scale,
 #: so genuine slivers (a 1e-9-high fan triangle) survive with usable normals.
 DEGENERATE_HEIGHT_REL = 1e-12
-#: Two faces sharing an edge fold back onto each other (the surface doubles back, a 0 or 360 degree
-#: edge) when their normals are within this many degrees of opposite.
+#: Two faces sharing an edge can fold back onto each other (the surface doubles back, a 0 or 360
+#: degree edge) only when their normals are within this many degrees of opposite; they do when that
+#: angle is also within what moving their vertices by half the weld tolerance can produce
+#: (:func:`_refuse_folds`). A wider angle is a resolved thin wedge, a knife edge or a crevice.
 FOLD_TOL_DEG = 1e-2
 
 
@@ -460,7 +462,7 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
             f"the surface is non-orientable (like a Moebius strip): {int(clash.sum())} edges cannot be wound "
             f"consistently, e.g. at {format_point(where)}; such a surface cannot separate fluid from solid")
 
-    _refuse_folds(v, f, topo)
+    _refuse_folds(v, f, topo, max(tol, height_tol))
     contact_warning = None
     between, within = face_contacts(v, f, body, touch_tol=max(tol, 1e-12 * diag))
     if len(within):
@@ -569,19 +571,27 @@ def _closed_body(topo: Topology, body: np.ndarray, b: int) -> bool:
     return not np.any(body[h_open // 3] == b)
 
 
-def _refuse_folds(vertices: np.ndarray, faces: np.ndarray, topo: Topology) -> None:
-    """Refuse two consistently wound faces sharing an edge whose normals are (almost) opposite:
-    the surface doubles back on itself there (a 0 or 360 degree edge), which bounds no volume."""
+def _refuse_folds(vertices: np.ndarray, faces: np.ndarray, topo: Topology, tol: float) -> None:
+    """Refuse two consistently wound faces sharing an edge that lie on top of each other: their
+    normals are opposite to within what moving each vertex by tol / 2 (half the weld tolerance)
+    can tilt them, about tol / 2 over each face's height from the edge. There the surface doubles
+    back on itself (a 0 or 360 degree edge) and bounds no volume. A wedge whose angle is resolved
+    by the coordinates (a 1e-6 rad knife 4 units long, welded to 1e-6) is kept."""
     pairs = topo.interior
     if not len(pairs):
         return
     _, cross, double_area = _face_geometry(vertices, faces)
     with np.errstate(invalid="ignore", divide="ignore"):
         n = cross / double_area[:, None]
-    cos = np.einsum("ij,ij->i", n[pairs[:, 0] // 3], n[pairs[:, 1] // 3])
-    fold = np.flatnonzero(cos < -np.cos(np.radians(FOLD_TOL_DEG)))
+        fa, fb = pairs[:, 0] // 3, pairs[:, 1] // 3
+        # |n_a + n_b| = 2 sin(angle / 2), with the angle measured from exactly opposite normals
+        gap = np.linalg.norm(n[fa] + n[fb], axis=1)
+        ends = topo.edges[topo.edge_of[pairs[:, 0]]]
+        length = np.linalg.norm(vertices[ends[:, 1]] - vertices[ends[:, 0]], axis=1)
+        resolved = 0.5 * tol * length * (1.0 / double_area[fa] + 1.0 / double_area[fb])
+    fold = np.flatnonzero((gap < 2.0 * np.sin(np.radians(0.5 * FOLD_TOL_DEG))) & (gap <= resolved))
     if len(fold):
-        a, b = topo.edges[topo.edge_of[pairs[fold[0], 0]]]
+        a, b = ends[fold[0]]
         raise SphprepError(
             f"the surface folds back on itself at {len(fold)} edges (faces on both sides lie on top of each other, a "
             f"0 or 360 degree edge), e.g. the edge from vertex {int(a)} {format_point(vertices[a])} to vertex {int(b)} "
