@@ -32,6 +32,7 @@ from .distance import closest_on_triangle9, cone_features
 from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of, near_rank
 from .exact_path import solid_fraction9
 from .clean_cells import PLANE, SEES_ALL, WEDGE, clean_cone, clean_plane, clean_wedge
+from .jit import inner
 
 #: paths, as reported per particle in the diagnostics
 FAR, TABLE, EXACT = 0, 1, 2
@@ -94,7 +95,7 @@ def _root(label, i):
     return i
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
               vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
               edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
@@ -227,7 +228,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
     return value, g0, g1, g2, True, False
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, vertex_position,
                       vertex_reach, vertex_kind, x0, x1, x2, out, stack):
     """The shared vertices whose reach contains x, into ``out``; -1 as soon as one of them has no
@@ -268,7 +269,7 @@ def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi
     return cnt
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
                    vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
                    tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
@@ -637,7 +638,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
     return -1
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def needed_triangles(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order,
                      h, points, rotation, translation, ip, stack):
     """How many triangle candidates particle ``ip`` has (to size the work arrays after a GROW)."""

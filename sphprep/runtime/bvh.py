@@ -53,6 +53,7 @@ from numba import prange
 
 from ..errors import SphprepError
 from .distance import closest_on_triangle9
+from .jit import inner
 
 STACK = 64
 
@@ -85,7 +86,7 @@ def _swap(order, cen, i, j):
         cen[j, d] = s
 
 
-@numba.njit(cache=True)
+@inner
 def _select(order, cen, axis, lo, hi, kth):
     """Reorder slots [lo, hi] (inclusive) so that slot kth holds its order statistic."""
     while hi > lo:
@@ -240,7 +241,7 @@ def query_ball(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order
                       np.empty(STACK, np.int64))
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, x0, x1, x2, r, out, stack):
     """:func:`query_ball` with the point as scalars and a caller-owned traversal ``stack`` (STACK int64),
     so that a per-particle loop allocates nothing."""
@@ -272,7 +273,7 @@ def ball_items(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order
     return cnt
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
                  x0, x1, x2, best2, stack, sd2):
     """Branch-and-bound nearest face within sqrt(best2), with caller-owned stacks (STACK each)."""

@@ -26,6 +26,8 @@ import math
 
 import numba
 
+from .jit import inner
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -47,7 +49,7 @@ def _seg9(px, py, pz, ax, ay, az, bx, by, bz):
     return dx * dx + dy * dy + dz * dz, code, qx, qy, qz
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def _edges9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     """Best of the three edges (exact for any triangle whose closest point is on its boundary).
     A call, not inlined: only slivers and rounding ties come here, and two inlined copies made
@@ -227,7 +229,7 @@ def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
     return min(d0, d1)
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def cone_features(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex, s,
                   x0, x1, x2, c_d, c_sec, c_ray):
     """Per sector k of vertex s's cone: the signed distance of x to its plane (``c_d``), the squared

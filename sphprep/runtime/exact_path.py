@@ -2,7 +2,7 @@
 
 This is the numba port of the closed-form per-triangle integral of the exact reference
 (``sphprep.exact.reference``, DESIGN §6), for the particles the tables cannot serve.  It
-stands alone: it imports only numpy, numba, math and ``sphprep.errors``.
+stands alone: it imports only numpy, numba, math, ``sphprep.errors`` and the compile options (``jit``).
 
 Definitions (h = support radius; all lengths are scaled by 1/h inside).  For a closed,
 consistently oriented mesh whose face normals n_t = unit((b - a) x (c - a)) point into the
@@ -60,6 +60,8 @@ import numpy as np
 from numba import prange
 
 from sphprep.errors import SphprepError
+
+from .jit import inner
 
 __all__ = ["KERNEL_IDS", "kernel_id", "radial_tables", "triangle_term", "triangle_term_scalar",
            "solid_fraction", "solid_fraction_batch"]
@@ -191,7 +193,7 @@ def radial_tables(kernel):
 # ---------------------------------------------------------------------------------------
 # one sub-triangle's in-ball interval
 # ---------------------------------------------------------------------------------------
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     """sum_m GRD[kid,p,m] Delta D'_m and sum_m GWD[kid,p,m] Delta D'_m over t in [A, B], where D'_m is
     D_m without its Psi part (for odd m, D_m = D'_m - |d|^m Psi; that part is summed per triangle).
@@ -249,7 +251,7 @@ def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     return sR, sW
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     """One sub-triangle (foot, a_i, a_j), signed by ell_s != 0, on the part of its edge inside the
     ball of radius b (b2 = b^2) of kernel piece p.
@@ -318,7 +320,7 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     return True, X, Y, PX, PY, -adv * sR, sW
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _octant(X, Y):
     """The argument of X + iY to within pi/8 (octant centre), without a division."""
     a = _PI8 if abs(Y) <= abs(X) else _3PI8
@@ -329,14 +331,14 @@ def _octant(X, Y):
     return a
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _unwrap(PR, PI, est):
     """The sum of the arguments of the factors of PR + i PI, given their octant estimates' sum."""
     g = math.atan2(PI + 0.0, PR)
     return g + _TWO_PI * math.floor((est - g) / _TWO_PI + 0.5)
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _poly(kid, tab, p, r):
     out = 0.0
     for m in range(tab.shape[2] - 1, -1, -1):
@@ -347,7 +349,7 @@ def _poly(kid, tab, p, r):
 # ---------------------------------------------------------------------------------------
 # one triangle
 # ---------------------------------------------------------------------------------------
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2):
     """(t0, t1, |height|, signed in-plane distance of the foot from the edge line) of edge i -> j
     (unit direction ta), from the point's perpendicular offset taken at the nearer corner."""
@@ -370,7 +372,7 @@ def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2)
     return t0, t1, adv, ell
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
           s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side):
     """(R_t, ∫_t W dA in units of h, dist^2) of one triangle from its corners u relative to the point
@@ -516,14 +518,14 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
     return R, Wt, dist2
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _core_k(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
             s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side):
     return _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
                  s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side)
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
     """All three corners beyond one face of the cube [-1, 1]^3 (then the triangle misses the ball)."""
     return ((u00 >= 1.0 and u10 >= 1.0 and u20 >= 1.0) or (u00 <= -1.0 and u10 <= -1.0 and u20 <= -1.0)
@@ -531,7 +533,7 @@ def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
             or (u02 >= 1.0 and u12 >= 1.0 and u22 >= 1.0) or (u02 <= -1.0 and u12 <= -1.0 and u22 <= -1.0))
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
     """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) from raw coordinates (frame on the fly)."""
     u00 = (a0 - x0) * invh
@@ -572,7 +574,7 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
     return R, Wt, n0, n1, n2, dist2
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _seg2(adv, ell, t0, t1):
     ts = 0.0
     if t0 > 0.0:
@@ -582,7 +584,7 @@ def _seg2(adv, ell, t0, t1):
     return adv * adv + ell * ell + ts * ts
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _span(ell, t0, t1):
     if ell == 0.0:
         return 0.0
@@ -594,7 +596,7 @@ def _span(ell, t0, t1):
 # ---------------------------------------------------------------------------------------
 # public per-triangle API
 # ---------------------------------------------------------------------------------------
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _lexless(p0, p1, p2, q0, q1, q2):
     if p0 != q0:
         return p0 < q0
@@ -603,7 +605,7 @@ def _lexless(p0, p1, p2, q0, q1, q2):
     return p2 < q2
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def triangle_term_scalar(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, h, kernel_id, side):
     """:func:`triangle_term` on 12 scalars (x, a, b, c); same result."""
     invh = 1.0 / h
@@ -631,7 +633,7 @@ def triangle_term(x, a, b, c, h, kernel_id, side):
 # ---------------------------------------------------------------------------------------
 # sums over triangles, points on the surface
 # ---------------------------------------------------------------------------------------
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
     """(sum R_t, grad gamma' (3), min dist^2 / h^2) over ids[:n_ids] (or all faces with a
     bounding-sphere rejection when use_all)."""
@@ -665,7 +667,7 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
     return R, g0 * invh, g1 * invh, g2 * invh, best
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
     """Angle-weighted normal of the features nearest to x over the triangles within sqrt(tau2) h:
     each triangle's normal weighted by its angle at its own nearest point (2 pi face, pi edge,
@@ -749,7 +751,7 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
     return N0, N1, N2
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
     ind = 1.0 if inside else 0.0
     side = -1.0 if inside else 1.0
@@ -786,7 +788,7 @@ _EMPTY2 = np.zeros((1, 3))
 _EMPTY1 = np.zeros(1)
 
 
-@numba.njit(cache=True, fastmath=False, _nrt=False)
+@inner
 def solid_fraction9(x0, x1, x2, tri_ids, n_tri, V, F, h, kernel_id, inside):
     """:func:`solid_fraction` with the point as three scalars."""
     return _value(x0, x1, x2, tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, inside)

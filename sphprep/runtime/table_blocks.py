@@ -14,6 +14,7 @@ import numba
 import numpy as np
 
 from .splines import bspline2, bspline3, hermite
+from .jit import inner
 
 #: the octant {sign(p_k) = s_k} for o = 4 (s_0 < 0) + 2 (s_1 < 0) + (s_2 < 0)
 OCTANT_SIGNS = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o in range(8)], dtype=np.float64)
@@ -137,7 +138,7 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
     return value, w0, w1, w2
 
 
-@numba.njit(cache=True, _nrt=False)
+@inner
 def cone_covers(vertex_rotation, vertex_position, vertex_kind, vertex_shape, shape_radius, inv_h, s, x0, x1, x2):
     """Whether :func:`cone` is |cone_s| at x: everywhere for an octant vertex (its clamps are exact),
     within the sampled cube of the local frame for a shape table."""
