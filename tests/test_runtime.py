@@ -26,7 +26,7 @@ from sphprep.facade import boundary_for, default_tables
 from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.algorithm import EXACT, FAR, TABLE
 from sphprep.runtime.boundary import Boundary, path_shares
-from sphprep.runtime.evaluate import cell_order, gamma_into
+from sphprep.runtime.evaluate import gamma_into
 
 H = 0.3
 #: the exact path's tolerance (rounding of the closed form; measured below 1e-14)
@@ -254,36 +254,6 @@ def test_pose_invariance(mesh, fluid):
     assert np.max(np.abs(r1.gradient - r0.gradient @ q.T)) < 1e-8
     with pytest.raises(SphprepError, match="orthonormal"):
         b.set_pose(2 * np.eye(3))
-
-
-def test_cell_order_changes_nothing_but_the_order():
-    """A curved mesh's Boundary evaluates its particles grouped by grid cell (``by_cell``, its
-    default there, not a box's): every output is bitwise that of the given order, posed or not;
-    ``cell_order`` is a permutation sorted by (coarsened) cell."""
-    sc = scene_of(meshgen.icosphere(2), "outside")
-    b = boundary_for(sc)
-    plain = Boundary(sc, b.tables, by_cell=False)
-    assert b.by_cell and not plain.by_cell and not boundary_for(scene_of(meshgen.box(), "outside")).by_cell
-    rng = np.random.default_rng(9)
-    pts = np.vstack([band_points(sc, H, 3000, seed=9), rng.uniform(-3, 3, (500, 3))])
-    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
-    q[:, 0] *= np.sign(np.linalg.det(q))
-    for R, t in ((np.eye(3), np.zeros(3)), (q, np.array([5.0, -2.0, 1.0]))):
-        b.set_pose(R, t)
-        plain.set_pose(R, t)
-        x = pts @ R.T + t
-        r1, r0 = b.evaluate(x, diagnostics=True), plain.evaluate(x, diagnostics=True)
-        assert np.array_equal(r1.gamma, r0.gamma) and np.array_equal(r1.gradient, r0.gradient)
-        assert all(np.array_equal(r1.diagnostics[k], r0.diagnostics[k]) for k in r0.diagnostics)
-    m = b.model
-    order = cell_order(m.grid_lo, m.grid_cell, m.grid_shape, pts, np.eye(3), np.zeros(3))
-    assert np.array_equal(np.sort(order), np.arange(len(pts)))
-    ijk = np.floor((pts[order] - m.grid_lo) / m.grid_cell).astype(np.int64)
-    inside = np.all((ijk >= 0) & (ijk < m.grid_shape), axis=1)
-    cell = np.where(inside, (ijk[:, 0] * m.grid_shape[1] + ijk[:, 1]) * m.grid_shape[2] + ijk[:, 2], -1)
-    shift = next(s for s in range(64) if int(np.prod(m.grid_shape)) >> s <= len(pts))
-    key = np.where(cell >= 0, (cell >> shift) + 1, 0)
-    assert np.all(np.diff(key) >= 0)
 
 
 def test_gradient_matches_finite_differences_and_reference():

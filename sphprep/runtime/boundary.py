@@ -55,12 +55,9 @@ class Boundary:
     ``Boundary(scene, tables)``: a scene (``sphprep.load_scene`` result, or a scene file path) and
     tables (``sphprep.load_tables`` result, or a tables file path) for the same kernel and h.
     ``threads``: threads per call (default: numba's thread count, ``NUMBA_NUM_THREADS``).
-    ``by_cell``: evaluate the particles grouped by grid cell (a copy in that order); default: when
-    most near cells take the general path (curved meshes), where it saves 10-25 % in random order.
     """
 
-    def __init__(self, scene: Any, tables: Tables | str | os.PathLike, *, threads: int | None = None,
-                 by_cell: bool | None = None):
+    def __init__(self, scene: Any, tables: Tables | str | os.PathLike, *, threads: int | None = None):
         if isinstance(scene, (str, os.PathLike)):
             scene = read_scene(scene)
         if isinstance(tables, (str, os.PathLike)):
@@ -73,7 +70,6 @@ class Boundary:
         self.threads = int(threads) if threads else None
         self.model: Model = build_model(scene, tables)
         self._model_tuple = tuple(self.model)
-        self.by_cell = _mostly_general(self.model) if by_cell is None else bool(by_cell)
         self._rotation = np.eye(3)
         self._translation = np.zeros(3)
 
@@ -96,7 +92,7 @@ class Boundary:
     def __getstate__(self):
         # the model is plain arrays; the scene and tables objects are not needed to evaluate
         return {"model": self.model, "h": self.h, "kernel": self.kernel, "threads": self.threads,
-                "by_cell": self.by_cell, "_rotation": self._rotation, "_translation": self._translation, "scene": None, "tables": None}
+                "_rotation": self._rotation, "_translation": self._translation, "scene": None, "tables": None}
 
     def __setstate__(self, state):
         self.__dict__.update(state)
@@ -168,8 +164,7 @@ class Boundary:
             else:
                 dp, dn, de, dv, di = (np.empty(0, np.int8), np.empty(0, np.int32), np.empty(0, np.int32),
                                       np.empty(0, np.int32), np.empty(0, np.bool_))
-            evaluate_into(self._model_tuple, xc, R, t, g, gg, dp, dn, de, dv, di, threads=self.threads,
-                          by_cell=self.by_cell)
+            evaluate_into(self._model_tuple, xc, R, t, g, gg, dp, dn, de, dv, di, threads=self.threads)
             if not direct:
                 gamma[start:stop] = g
                 if gradient:
@@ -177,12 +172,6 @@ class Boundary:
             if progress is not None:
                 progress(stop, n)
         return Result(gamma, grad, diag)
-
-
-def _mostly_general(m: Model) -> bool:
-    """Whether most of the grid's near cells are not clean cells (their particles gather triangles)."""
-    near = int(np.count_nonzero(m.grid_state < 0))
-    return near > 0 and 2 * int(np.count_nonzero(m.cell_clean)) < near
 
 
 def path_shares(path: np.ndarray) -> dict[str, float]:

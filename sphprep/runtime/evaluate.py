@@ -3,9 +3,7 @@
 :func:`gamma_into` (compiled, callable from a solver's own ``@numba.njit`` code) fills
 caller-owned output arrays for a range of particles: gamma (clamped to [0, 1]), optionally its
 gradient (world frame) and the per-particle diagnostics. :func:`evaluate_into` runs it on several
-threads over blocks of particles; each call owns its scratch arrays. Where most of the scene's near
-cells take the general path (curved meshes), it first orders the particles by grid cell
-(:func:`cell_order`), so that consecutive particles read the same cell lists and triangles.
+threads over blocks of particles; each call owns its scratch arrays.
 """
 from __future__ import annotations
 
@@ -15,7 +13,6 @@ import numba
 import numpy as np
 
 from .algorithm import CAP, Work, evaluate_block, needed_triangles
-from .farfield import cell_of
 from .model import Model
 from .bvh import STACK
 
@@ -26,7 +23,6 @@ BLOCK = 512
 assert Model._fields[0] == "h" and Model._fields[9:16] == ("tri_node_lo", "tri_node_hi", "tri_node_first",
     "tri_node_count", "tri_item_lo", "tri_item_hi", "tri_order") and Model._fields[27] == "vertex_offsets"
 assert Work._fields[18] == "stack"
-_GRID = tuple(Model._fields.index(k) for k in ("grid_lo", "grid_cell", "grid_shape"))
 
 
 @numba.njit(cache=True)
@@ -68,40 +64,8 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
         start = at
 
 
-@numba.njit(cache=True)
-def cell_order(grid_lo, grid_cell, grid_shape, points, rotation, translation):
-    """A permutation of the particles that groups them by far-field grid cell: a counting sort on
-    the cell index (shifted right until there are no more bins than particles; outside the grid
-    first). O(N), about 10 ns a particle."""
-    n = points.shape[0]
-    n_cells = grid_shape[0] * grid_shape[1] * grid_shape[2]
-    shift = 0
-    while (n_cells >> shift) > max(n, 1):
-        shift += 1
-    key = np.empty(n, np.int64)
-    start = np.zeros((n_cells >> shift) + 3, np.int64)
-    for i in range(n):
-        # body frame, as in evaluate_block
-        y0 = points[i, 0] - translation[0]
-        y1 = points[i, 1] - translation[1]
-        y2 = points[i, 2] - translation[2]
-        c = cell_of(grid_lo, grid_cell, grid_shape, rotation[0, 0] * y0 + rotation[1, 0] * y1 + rotation[2, 0] * y2,
-                    rotation[0, 1] * y0 + rotation[1, 1] * y1 + rotation[2, 1] * y2,
-                    rotation[0, 2] * y0 + rotation[1, 2] * y1 + rotation[2, 2] * y2)
-        b = (c >> shift) + 1 if c >= 0 else 0
-        key[i] = b
-        start[b + 1] += 1
-    for b in range(start.shape[0] - 1):
-        start[b + 1] += start[b]
-    order = np.empty(n, np.int64)
-    for i in range(n):
-        order[start[key[i]]] = i
-        start[key[i]] += 1
-    return order
-
-
 def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
-                  threads: int | None = None, by_cell: bool = False) -> None:
+                  threads: int | None = None) -> None:
     """Evaluate ``points`` (N,3) float64, world frame; world = rotation @ body + translation, on
     ``threads`` threads (default: numba's thread count).
 
@@ -110,17 +74,8 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     Threads run :func:`gamma_into` on blocks of particles; it releases the GIL (``nogil``), so
     they run in parallel. A ``prange`` loop would do the same but compiles the whole call tree a
     second time for the parallel context (measured: 25 s more on a cold cache).
-    ``by_cell``: evaluate in :func:`cell_order` (copies of the points and outputs, in that order).
     """
     n = points.shape[0]
-    if by_cell and n > 1:
-        order = cell_order(m[_GRID[0]], m[_GRID[1]], m[_GRID[2]], points, rotation, translation)
-        outs = [np.empty_like(a) if a.shape[0] == n else a for a in (gamma, grad, path, n_planes, n_edges, n_vertices, inside)]
-        evaluate_into(m, points[order], rotation, translation, *outs, threads=threads)
-        for a, sorted_a in zip((gamma, grad, path, n_planes, n_edges, n_vertices, inside), outs):
-            if a.shape[0] == n:
-                a[order] = sorted_a
-        return
     workers = max(1, int(threads or numba.get_num_threads()))
     if workers == 1 or n <= BLOCK:
         # start and stop given as the pool below gives them: one compiled signature, not two
