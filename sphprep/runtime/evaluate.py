@@ -3,10 +3,11 @@
 :func:`gamma_into` (compiled, callable from a solver's own ``@numba.njit`` code) fills
 caller-owned output arrays for a range of particles: gamma (clamped to [0, 1]), optionally its
 gradient (world frame) and the per-particle diagnostics. :func:`evaluate_into` runs it on several
-threads over blocks of particles; each call owns its scratch arrays.
+threads, one call per thread on interleaved chunks of particles; each call owns its scratch arrays.
 """
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -16,8 +17,20 @@ from .algorithm import CAP, Work, evaluate_block, needed_triangles
 from .model import Model
 from .bvh import STACK
 
-#: particles per thread block (scratch arrays are allocated once per block)
+#: particles per chunk of the interleaved split of evaluate_into (each thread takes every workers-th chunk)
 BLOCK = 512
+
+# one pool per thread count, kept for the process: starting and joining threads on every call cost
+# more than 10 % of a box band's time at 2 threads (measured)
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_POOLS_LOCK = threading.Lock()
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    with _POOLS_LOCK:
+        if workers not in _POOLS:
+            _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="sphprep")
+        return _POOLS[workers]
 
 # numba indexes heterogeneous tuples by literals only: the positions used in gamma_into, checked here
 assert Model._fields[0] == "h" and Model._fields[9:16] == ("tri_node_lo", "tri_node_hi", "tri_node_first",
@@ -40,28 +53,34 @@ def new_work(max_valence, n_tri=256):
 
 @numba.njit(cache=True, nogil=True)
 def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
-               start=0, stop=-1):
-    """Particles start..stop-1 (stop -1: all) on this thread; ``m`` is ``tuple(model)``.
+               start=0, stop=-1, chunk=0, stride=0):
+    """Particles start..stop-1 (stop -1: all) on this thread; ``m`` is ``tuple(model)``. With
+    ``chunk`` > 0, only the chunks of ``chunk`` particles that begin at start, start + stride,
+    start + 2 stride, ... (below stop): a thread's share of an interleaved split.
 
     Callable from a solver's own ``@njit`` code: it owns its scratch arrays and grows them when a
     particle has more triangles near it than they hold. Outputs as :func:`evaluate_into`.
     """
     if stop < 0:
         stop = points.shape[0]
+    if chunk <= 0:
+        chunk = stride = max(stop - start, 1)
     max_valence = np.int64(1)  # not literals: one compiled new_work, not two
     offsets = m[27]
     for s in range(offsets.shape[0] - 1):
         max_valence = max(max_valence, offsets[s + 1] - offsets[s])
     w = new_work(max_valence, np.int64(256))
-    while start < stop:
-        at = evaluate_block(*m, *w, points, rotation, translation, start, stop, gamma, grad, path, n_planes,
-                            n_edges, n_vertices, inside)
-        if at < 0:
-            break
-        need = needed_triangles(m[9], m[10], m[11], m[12], m[13], m[14], m[15], m[0], points, rotation, translation,
-                                at, w[18])
-        w = new_work(max_valence, 2 * need)
-        start = at
+    for first in range(start, stop, stride):
+        at = first
+        end = min(first + chunk, stop)
+        while at < end:
+            at = evaluate_block(*m, *w, points, rotation, translation, at, end, gamma, grad, path, n_planes,
+                                n_edges, n_vertices, inside)
+            if at < 0:
+                break
+            need = needed_triangles(m[9], m[10], m[11], m[12], m[13], m[14], m[15], m[0], points, rotation,
+                                    translation, at, w[18])
+            w = new_work(max_valence, 2 * need)
 
 
 def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
@@ -71,23 +90,23 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
 
     ``m`` is ``tuple(model)`` (numba unpacks plain tuples into arguments, not NamedTuples);
     ``grad`` is (N,3) or (0,3) (not wanted); the diagnostics arrays are (N,) or (0,).
-    Threads run :func:`gamma_into` on blocks of particles; it releases the GIL (``nogil``), so
-    they run in parallel. A ``prange`` loop would do the same but compiles the whole call tree a
-    second time for the parallel context (measured: 25 s more on a cold cache).
+    Each thread runs :func:`gamma_into` once, on every ``workers``-th chunk of BLOCK particles,
+    so that expensive particles are shared out evenly; it releases the GIL (``nogil``), so they
+    run in parallel. One call per thread, not one per block: each return to Python waits for the
+    GIL, and on this 2-core machine 8 blocks per thread cost 16 % of a box band's time (measured).
+    A ``prange`` loop would do the same but compiles the whole call tree a second time for the
+    parallel context (measured: 25 s more on a cold cache).
     """
     n = points.shape[0]
-    workers = max(1, int(threads or numba.get_num_threads()))
-    if workers == 1 or n <= BLOCK:
-        # start and stop given as the pool below gives them: one compiled signature, not two
-        gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside, 0, n)
+    workers = max(1, min(int(threads or numba.get_num_threads()), -(-n // BLOCK)))
+    if workers == 1:
+        # every argument given, as the pool below gives them: one compiled signature, not two
+        gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside, 0, n,
+                   0, 0)
         return
-    # several blocks per thread, so a thread that gets the expensive particles is not the last
-    step = max(BLOCK, -(-n // (8 * workers)))
-    starts = range(0, n, step)
 
-    def run(start):
+    def run(k):
         gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
-                   start, min(n, start + step))
+                   k * BLOCK, n, BLOCK, workers * BLOCK)
 
-    with ThreadPoolExecutor(workers) as pool:
-        list(pool.map(run, starts))
+    list(_pool(workers).map(run, range(workers)))
