@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 import meshgen
-from sphprep import SphprepError, prepare_mesh
+from sphprep import Boundary, SphprepError, bake_tables, prepare_mesh
 from sphprep.cli import main
 from sphprep.exact import reference
 
@@ -102,7 +102,6 @@ def test_a_knife_edge_of_1e_6_rad_is_a_wedge_not_a_fold():
     h = 1.0
     sc = prepare_mesh(_knife_prism(1e-6), h=h)
     assert sc.summary()["shared_edges"]["total"] == 9
-    from sphprep import Boundary, bake_tables
     pts = np.array([[x, y, 4.0] for x in (-0.5, -1e-3, 1e-7, 0.5, 2.0) for y in (-0.3, 1e-9, 0.2)])
     got = Boundary(sc, bake_tables(h, "poly6", scene=sc)).gamma(pts)
     want = reference.Reference(sc.vertices, sc.faces, h).gamma(pts)

@@ -5,7 +5,8 @@ Imports numpy, numba, h5py and the project's errors and file readers only (docs/
 - :class:`Boundary` — ``Boundary(scene, tables).evaluate(points)``; pickles as plain arrays;
 - :func:`gamma_into` — the same for a solver's own ``@numba.njit`` code: ``gamma_into(tuple(
   boundary.model), points, R, t, gamma, grad, path, planes, edges, vertices, inside)``;
-- :func:`evaluate_into` — the same on several threads (one call per thread of a persistent pool, on interleaved chunks of particles);
+- :func:`evaluate_into` — the same on several threads (one call per thread of a persistent pool,
+  on interleaved chunks of particles);
 - :func:`path_shares` — the share of particles on each path (far, table, exact).
 """
 from .boundary import Boundary, Result, path_shares

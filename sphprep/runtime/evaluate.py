@@ -20,8 +20,8 @@ from .bvh import STACK
 #: particles per chunk of the interleaved split of evaluate_into (each thread takes every workers-th chunk)
 BLOCK = 512
 
-# one pool per thread count, kept for the process: starting and joining threads on every call cost
-# more than 10 % of a box band's time at 2 threads (measured)
+# one pool per thread count, kept for the process: a new pool per call took 17 % (4e5 particles) to
+# 41 % (1e4) longer on a box band at 2 threads (measured, best of 60 interleaved rounds)
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 _POOLS_LOCK = threading.Lock()
 
@@ -93,7 +93,8 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     Each thread runs :func:`gamma_into` once, on every ``workers``-th chunk of BLOCK particles,
     so that expensive particles are shared out evenly; it releases the GIL (``nogil``), so they
     run in parallel. One call per thread, not one per block: each return to Python waits for the
-    GIL, and on this 2-core machine 8 blocks per thread cost 16 % of a box band's time (measured).
+    GIL, and on this 2-core machine 8 blocks per thread cost 6 to 12 % of the box bands' time
+    (measured).
     A ``prange`` loop would do the same but compiles the whole call tree a second time for the
     parallel context (measured: 25 s more on a cold cache).
     """
