@@ -87,6 +87,29 @@ def test_curved_meshes_are_exact_with_generic_tables(name):
     assert path_shares(r.diagnostics["path"])["exact"] > 0.99
 
 
+@pytest.mark.parametrize("name", ["icosphere-obstacle", "icosphere-container"])
+def test_exact_path_side_at_the_edge_of_the_support(name):
+    """Particles whose nearest surface is just under h away, on both sides: there the triangle sum
+    is ~0, its sign (which the exact path otherwise takes as the side) is not sure, and the side
+    must come from the nearest triangle. Against the reference's gamma and side."""
+    mesh, fluid = CURVED[name]
+    sc = scene_of(mesh, fluid)
+    b = boundary_for(sc)
+    rng = np.random.default_rng(23)
+    v, f = sc.vertices, sc.faces
+    k = rng.integers(0, len(f), 200)
+    bary = rng.dirichlet([1, 1, 1], 200)
+    q = np.einsum("ij,ijk->ik", bary, v[f[k]])
+    nrm = np.cross(v[f[k, 1]] - v[f[k, 0]], v[f[k, 2]] - v[f[k, 0]])
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    frac = 1.0 - 10.0 ** -rng.uniform(2, 12, (200, 1))
+    pts = np.vstack([q + nrm * frac * H, q - nrm * frac * H])
+    err, gerr, r = errors(b, sc, pts)
+    assert err.max() <= EXACT_TOL and gerr.max() <= 10 * EXACT_TOL, pts[np.argmax(err)]
+    g = reference.Reference(sc.vertices, sc.faces, H).gamma(pts)
+    assert np.array_equal(r.diagnostics["inside"], g < 0.5)
+
+
 @pytest.mark.parametrize("thickness", [3, 6])
 def test_thin_plates_with_rims_and_corners_are_exact_with_generic_tables(thickness):
     """Plates of thickness h/3 and h/6: where the sheets join within the support (rims, corners) or a

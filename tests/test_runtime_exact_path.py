@@ -209,3 +209,50 @@ def test_solid_fraction_subset_and_api():
         ep.kernel_id("gauss")
     br2, gR, gRi, gW, w, F1 = ep.radial_tables("cubic")
     assert gR.shape == (2, 9) and F1 == pytest.approx(1.0 / (4.0 * np.pi), rel=1e-14)
+
+
+def test_quadrature_rule_is_exact_to_degree_six():
+    """The 12-point rule of the in-ball split integrates every monomial l1^i l2^j, i + j <= 6, over
+    the triangle exactly (mean value 2 i! j! / (i + j + 2)!), and degree 7 not (so it is a real test)."""
+    from math import factorial
+
+    q = ep.QUADRATURE
+    assert q.shape == (12, 3) and np.all(q[:, :2] > 0) and np.all(q[:, 0] + q[:, 1] < 1) and np.all(q[:, 2] > 0)
+    worst7 = 0.0
+    for i in range(8):
+        for j in range(8 - i):
+            got = float(np.sum(q[:, 2] * q[:, 0] ** i * q[:, 1] ** j))
+            want = 2.0 * factorial(i) * factorial(j) / factorial(i + j + 2)
+            if i + j <= 6:
+                assert abs(got - want) < 2e-16, (i, j, got - want)
+            else:
+                worst7 = max(worst7, abs(got - want))
+    assert worst7 > 1e-8
+
+
+def test_in_ball_split_matches_reference_on_a_fine_sphere():
+    """Poly6 with h = 4 mean edges: most triangles lie wholly inside the ball and take the split
+    g(r^2) (y - x)·n - F(1) Omega (quadrature and Van Oosterom-Strackee); points 1e-3, 1e-7 and
+    1e-11 h off edges and corners make some of them fall back (without that guard the error there
+    is 5e-11 to 6e-9, measured). Against the reference, both orientations."""
+    V, F = meshgen.icosphere(4, 1.0)
+    edge = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
+    h = 4.0 * edge
+    rng = np.random.default_rng(17)
+    p, nrm = surface_points(V, F, 120, rng)
+    E = F[rng.integers(0, len(F), 60)]
+    s = rng.random(60)[:, None]
+    pe = V[E[:, 0]] + s * (V[E[:, 1]] - V[E[:, 0]])
+    pv = V[rng.integers(0, len(V), 30)]
+    dirs = rng.normal(size=(90, 3))
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    off = np.repeat([1e-3, 1e-7, 1e-11], 30)[:, None] * h
+    P = np.concatenate([p + nrm * rng.uniform(-h, h, (len(p), 1)), np.concatenate([pe, pv]) + off * dirs])
+    # the branch is exercised: most (point, triangle) pairs within h have every corner within h
+    t = V[F]
+    r = np.linalg.norm(t[None] - P[:, None, None], axis=3)
+    near = r.min(axis=2) < h
+    assert (r.max(axis=2) < h)[near].mean() > 0.5
+    for FF in (F, F[:, ::-1].copy()):
+        ev, eg = compare(V, FF, h, "poly6", P)
+        assert ev <= TOL and eg <= TOL, (ev, eg)

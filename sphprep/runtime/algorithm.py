@@ -30,7 +30,7 @@ from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import closest_on_triangle9, cone_features
 from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of, near_rank
-from .exact_path import solid_fraction9
+from .exact_path import side_free_sum9, solid_fraction9
 from .clean_cells import PLANE, SEES_ALL, WEDGE, clean_cone, clean_plane, clean_wedge
 from .jit import inner
 
@@ -43,6 +43,10 @@ GROW = -1
 #: count it active in one sum and not in another (the scene's facets and edges against a vertex
 #: cone's sectors and rays), and C_v would not cancel; such particles take the exact path
 AT_H = 1e-9
+
+#: a triangle sum farther than this from 0 has a sure sign: its rounding is ~1e-13 at most (~100
+#: terms of at most 1 in size, each good to a few eps), and gamma' there lies within 1e-9 of 0 or 1
+SUM_CLEAR = 1e-9
 
 #: capacity of the per-particle feature lists; a particle that needs more takes the exact path
 CAP = 64
@@ -381,7 +385,37 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
             V = vertices
             at_h = False
-            for i in range(n_cand):
+            # vertices whose residual reaches x; one without a table sends x to the exact path
+            nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
+                                   vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1, x2,
+                                   vsel, stack)
+            skip_closest = False
+            if nv < 0:
+                # the exact path over the plane test's survivors, without their closest points (every
+                # particle of a curved mesh comes here): the sum's sign gives the side, and a triangle
+                # beyond h adds exactly 0. Near the surface itself, or with a sum too close to 0 for its
+                # sign to be sure, the particle goes the general way below
+                for i in range(n_cand):
+                    t = tri[i]
+                    f = faces[t]
+                    dn = ((x0 - V[f[0], 0]) * face_normal[t, 0] + (x1 - V[f[0], 1]) * face_normal[t, 1]
+                          + (x2 - V[f[0], 2]) * face_normal[t, 2])
+                    if dn * dn < h2 * (1.0 + 4.0 * AT_H):
+                        kept[n_kept] = t
+                        n_kept += 1
+                R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, kept, n_kept, vertices, faces, h,
+                                                             kernel_id)
+                if best_u >= 1.0:  # no triangle within h
+                    n_kept = 0
+                    skip_closest = True
+                elif best_u >= tau2 and abs(R) > SUM_CLEAR:
+                    ins = R < 0.0
+                    r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
+                        (1.0 if ins else 0.0) + R, g0, g1, g2, EXACT, 0, 0, 0, ins)
+                    break
+                else:
+                    n_kept = 0
+            for i in range(n_cand if not skip_closest else 0):
                 t = tri[i]
                 f = faces[t]
                 # the plane first: a triangle whose plane is clearly beyond h (never "at h") is skipped
@@ -428,12 +462,8 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                         1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
                 break
 
-            # vertices whose residual reaches x; one without a table sends x to the exact path
             exact = False
             nf = np.int64(0)
-            nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
-                                   vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1, x2,
-                                   vsel, stack)
             if nv < 0:
                 exact = True
                 nv = 0

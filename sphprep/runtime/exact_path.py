@@ -178,6 +178,44 @@ _BR = np.sqrt(_BR2)
 _INV = np.array([0.0] + [1.0 / m for m in range(1, 12)])  # 1/m
 
 
+def _even_tables():
+    """Per kernel: 1 if it is one polynomial piece in r^2 of degree <= 3 (poly6), with the
+    coefficients of g(s) = F(r) / r^3 and of W in s = r^2 (``_in_ball``)."""
+    even = np.zeros(3, np.int64)
+    gc = np.zeros((3, 4))
+    wc = np.zeros((3, 4))
+    for kid in range(3):
+        br, w, _, _, _, _, _, _ = _build(kid)
+        if len(br) != 1 or np.any(w[0, 1::2] != 0.0) or np.any(w[0, 7:] != 0.0):
+            continue
+        even[kid] = 1
+        for k in range(4):  # W = sum w_2k r^2k, F = sum w_2k r^(2k+3) / (2k+3)
+            wc[kid, k] = w[0, 2 * k]
+            gc[kid, k] = w[0, 2 * k] / (2 * k + 3)
+    return even, gc, wc
+
+
+_EVEN, _EVG, _EVW = _even_tables()
+
+# A symmetric 12-point rule on the triangle, exact for polynomials of degree 6 (the degree of W and
+# of F(r)/r^3 in the corners for poly6), as (l1, l2, weight) with sum(weight) = 1: two orbits
+# (a, a, 1 - 2a) and one (b, c, 1 - b - c). Solved for this project from the moment equations of the
+# 28 monomials (Newton, residual 6e-17); tests/test_exact_path.py checks each monomial against
+# i! j! 2 / (i + j + 2)!.
+_QA1, _QW1 = 0.06308901449150736, 0.05084490637021429
+_QA2, _QW2 = 0.24928674517088426, 0.11678627572642274
+_QB, _QC, _QW3 = 0.053145049844798724, 0.3103524510338045, 0.08285107561834815
+_QD = 1.0 - _QB - _QC
+QUADRATURE = np.array([
+    (_QA1, _QA1, _QW1), (_QA1, 1.0 - 2.0 * _QA1, _QW1), (1.0 - 2.0 * _QA1, _QA1, _QW1),
+    (_QA2, _QA2, _QW2), (_QA2, 1.0 - 2.0 * _QA2, _QW2), (1.0 - 2.0 * _QA2, _QA2, _QW2),
+    (_QB, _QC, _QW3), (_QC, _QB, _QW3), (_QB, _QD, _QW3), (_QD, _QB, _QW3), (_QC, _QD, _QW3), (_QD, _QC, _QW3)])
+
+#: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
+#: below about 1e-13 (|num, den| against the operands' size, see _in_ball); near an edge it is not
+_VOS_CLEAR2 = 1e-5
+
+
 def radial_tables(kernel):
     """The arrays the compiled code uses for one kernel (name or id), as a tuple of copies:
 
@@ -534,17 +572,16 @@ def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
 
 
 @inner
+def _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh):
+    """The corners relative to x, in units of h."""
+    return ((a0 - x0) * invh, (a1 - x1) * invh, (a2 - x2) * invh, (b0 - x0) * invh, (b1 - x1) * invh,
+            (b2 - x2) * invh, (c0 - x0) * invh, (c1 - x1) * invh, (c2 - x2) * invh)
+
+
+@inner
 def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
     """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) from raw coordinates (frame on the fly)."""
-    u00 = (a0 - x0) * invh
-    u01 = (a1 - x1) * invh
-    u02 = (a2 - x2) * invh
-    u10 = (b0 - x0) * invh
-    u11 = (b1 - x1) * invh
-    u12 = (b2 - x2) * invh
-    u20 = (c0 - x0) * invh
-    u21 = (c1 - x1) * invh
-    u22 = (c2 - x2) * invh
+    u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
     if _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
         return 0.0, 0.0, 0.0, 0.0, 0.0, 2.0
     e00 = u10 - u00
@@ -572,6 +609,77 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
                            e00 * i0, e01 * i0, e02 * i0, e10 * i1, e11 * i1, e12 * i1, e20 * i2, e21 * i2, e22 * i2,
                            lt01, lt12, lt20, xinf, kid, side)
     return R, Wt, n0, n1, n2, dist2
+
+
+@inner
+def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
+    """One triangle wholly inside the ball, for a kernel that is one even polynomial (poly6):
+    (ok, Rq, sw, N0, N1, N2, X, Y, d^2 / h^2), else ok False.
+
+    The same R_t and ∫ W dA as :func:`_core`, in the other split of the potential: with F(r) =
+    r^3 g(r^2), R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t. The first part is a polynomial of
+    degree 6 over the triangle, exact with the 12-point rule; Omega_t = 2 arg(X + iY), the Van
+    Oosterom-Strackee form (Y the triple product, X = r0 r1 r2 + (u0·u1) r2 + (u0·u2) r1 +
+    (u1·u2) r0), whose argument the caller sums over triangles with one atan2 per few of them.
+    Rq = Y g_mean / 2, and the gradient term is -sw N (N = (b - a) x (c - a), units of h).
+    Not ok: a corner outside the ball, x within 10 tau of the triangle's plane (where ``side``
+    decides), or near an edge or corner line where the atan2's operands lose digits (_VOS_CLEAR2)."""
+    u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
+    uu0 = u00 * u00 + u01 * u01 + u02 * u02
+    uu1 = u10 * u10 + u11 * u11 + u12 * u12
+    uu2 = u20 * u20 + u21 * u21 + u22 * u22
+    if uu0 >= 1.0 or uu1 >= 1.0 or uu2 >= 1.0:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
+    # edges from the world coordinates (exact to the corners' own rounding)
+    e10 = (b0 - a0) * invh
+    e11 = (b1 - a1) * invh
+    e12 = (b2 - a2) * invh
+    e20 = (c0 - a0) * invh
+    e21 = (c1 - a1) * invh
+    e22 = (c2 - a2) * invh
+    N0 = e11 * e22 - e12 * e21
+    N1 = e12 * e20 - e10 * e22
+    N2 = e10 * e21 - e11 * e20
+    NN = N0 * N0 + N1 * N1 + N2 * N2
+    # the triple product from the nearest corner: its error is eps |u_min| |N|
+    if uu0 <= uu1 and uu0 <= uu2:
+        Y = u00 * N0 + u01 * N1 + u02 * N2
+        umin2 = uu0
+    elif uu1 <= uu2:
+        Y = u10 * N0 + u11 * N1 + u12 * N2
+        umin2 = uu1
+    else:
+        Y = u20 * N0 + u21 * N1 + u22 * N2
+        umin2 = uu2
+    if Y * Y <= 100.0 * tau2 * NN:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
+    r0 = math.sqrt(uu0)
+    r1 = math.sqrt(uu1)
+    r2 = math.sqrt(uu2)
+    P = r0 * r1 * r2
+    X = (P + (u00 * u10 + u01 * u11 + u02 * u12) * r2 + (u00 * u20 + u01 * u21 + u02 * u22) * r1
+         + (u10 * u20 + u11 * u21 + u12 * u22) * r0)
+    # the angle's error is about eps (3 |u_min| |N| + 16 P) / |X + iY|: kept below ~1e-13
+    if X * X + Y * Y < _VOS_CLEAR2 * (9.0 * umin2 * NN + 256.0 * P * P):
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
+    m1 = 0.0
+    m2 = 0.0
+    m3 = 0.0
+    for k in range(12):
+        l1 = QUADRATURE[k, 0]
+        l2 = QUADRATURE[k, 1]
+        p0 = u00 + l1 * e10 + l2 * e20
+        p1 = u01 + l1 * e11 + l2 * e21
+        p2 = u02 + l1 * e12 + l2 * e22
+        q = p0 * p0 + p1 * p1 + p2 * p2
+        wq = QUADRATURE[k, 2] * q
+        m1 += wq
+        wq *= q
+        m2 += wq
+        m3 += wq * q
+    gmean = _EVG[kid, 0] + _EVG[kid, 1] * m1 + _EVG[kid, 2] * m2 + _EVG[kid, 3] * m3
+    wmean = _EVW[kid, 0] + _EVW[kid, 1] * m1 + _EVW[kid, 2] * m2 + _EVW[kid, 3] * m3
+    return True, 0.5 * Y * gmean, 0.5 * wmean, N0, N1, N2, X, Y, Y * Y / NN
 
 
 @inner
@@ -643,6 +751,16 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
     g1 = 0.0
     g2 = 0.0
     best = np.inf
+    # triangles wholly inside the ball (an even kernel): their solid angles' arguments multiplied
+    # as complex numbers, one atan2 per 7 (octant estimates, each within pi/8, then unwrap exactly)
+    even = _EVEN[kid] != 0
+    tau = 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) * invh
+    tau2 = tau * tau
+    PR = 1.0
+    PI = 0.0
+    est = 0.0
+    n_prod = 0
+    ang = 0.0
     n = F.shape[0] if use_all else n_ids
     for k in range(n):
         t = k if use_all else ids[k]
@@ -656,6 +774,23 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
         i = F[t, 0]
         j = F[t, 1]
         l = F[t, 2]
+        if even:
+            ok, rq, sw, N0, N1, N2, X, Y, d2 = _in_ball(x0, x1, x2, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1],
+                                                       V[j, 2], V[l, 0], V[l, 1], V[l, 2], invh, kid, tau2)
+            if ok:
+                R += rq
+                g0 -= sw * N0
+                g1 -= sw * N1
+                g2 -= sw * N2
+                PR, PI = PR * X - PI * Y, PR * Y + PI * X
+                est += _octant(X, Y)
+                n_prod += 1
+                if n_prod == 7:
+                    ang += _unwrap(PR, PI, est)
+                    PR, PI, est, n_prod = 1.0, 0.0, 0.0, 0
+                if d2 < best:  # |height| <= distance: a lower bound, and the triangle is within h
+                    best = d2
+                continue
         r, wt, n0, n1, n2, dist2 = _tri(x0, x1, x2, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1], V[j, 2],
                                         V[l, 0], V[l, 1], V[l, 2], invh, kid, side, i < j, j < l, l < i)
         R += r
@@ -664,6 +799,9 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
         g2 -= wt * n2
         if dist2 < best:
             best = dist2
+    if n_prod > 0:
+        ang += _unwrap(PR, PI, est)
+    R -= 2.0 * _F1[kid] * ang
     return R, g0 * invh, g1 * invh, g2 * invh, best
 
 
@@ -792,6 +930,18 @@ _EMPTY1 = np.zeros(1)
 def solid_fraction9(x0, x1, x2, tri_ids, n_tri, V, F, h, kernel_id, inside):
     """:func:`solid_fraction` with the point as three scalars."""
     return _value(x0, x1, x2, tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, inside)
+
+
+@inner
+def side_free_sum9(x0, x1, x2, tri_ids, n_tri, V, F, h, kernel_id):
+    """(sum_t R_t, grad gamma' (3), min dist^2 / h^2, tau^2) over F[tri_ids[:n_tri]] without the
+    solid indicator: a point on a triangle's plane (to rounding) takes the fluid side, so the sum is
+    the value at x only while min dist^2 >= tau^2 (x not on the surface itself). Near the surface
+    gamma' = ind + sum lies strictly in (0, 1), so a sum clear of 0 by more than its rounding gives
+    the side: ind = 1 exactly when it is negative (the caller decides what is clear)."""
+    R, g0, g1, g2, best = _sum(x0, x1, x2, tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, 1.0)
+    tau = 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
+    return R, g0, g1, g2, best, tau * tau
 
 
 @numba.njit(cache=True, fastmath=False)
