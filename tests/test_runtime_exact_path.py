@@ -256,3 +256,28 @@ def test_in_ball_split_matches_reference_on_a_fine_sphere():
     for FF in (F, F[:, ::-1].copy()):
         ev, eg = compare(V, FF, h, "poly6", P)
         assert ev <= TOL and eg <= TOL, (ev, eg)
+
+
+def test_atan2_within_two_ulp_of_libm():
+    """The exact path's own atan2 (table + series) against numpy's over magnitudes 1e-30 .. 1e30,
+    and the special values (zeros of both signs, infinities, subnormals) within 2 ulp too."""
+    import numba
+
+    @numba.njit
+    def run(y, x, out):
+        for i in range(y.shape[0]):
+            out[i] = ep._atan2(y[i], x[i])
+
+    rng = np.random.default_rng(29)
+    n = 400_000
+    y = rng.normal(size=n) * 10.0 ** rng.uniform(-30, 30, n)
+    x = rng.normal(size=n) * 10.0 ** rng.uniform(-30, 30, n)
+    sp = np.array([0.0, -0.0, 1.0, -1.0, 1e-310, -1e-310, np.inf, -np.inf, 1.0 / 64, 1.0 / 128])
+    ys, xs = np.meshgrid(sp, sp)
+    y = np.concatenate([y, ys.ravel(), rng.normal(size=1000)])
+    x = np.concatenate([x, xs.ravel(), y[-1000:] * (1 + 1e-3 * rng.normal(size=1000))])  # near 45 degrees
+    out = np.empty_like(y)
+    run(y, x, out)
+    want = np.arctan2(y, x)
+    assert np.all(np.signbit(out) == np.signbit(want))
+    assert np.max(np.abs(out - want) / np.spacing(np.abs(want) + 1e-300)) <= 2.0
