@@ -202,7 +202,7 @@ _EVEN, _EVG, _EVW = _even_tables()
 # of F(r)/r^3 in the corners for poly6), as (l1, l2, weight) with sum(weight) = 1: two orbits
 # (a, a, 1 - 2a) and one (b, c, 1 - b - c). Solved for this project from the moment equations of the
 # 28 monomials (Newton, residual 6e-17); tests/test_exact_path.py checks each monomial against
-# i! j! 2 / (i + j + 2)!.
+# i! j! 2 / (i + j + 2)!. QUADRATURE is the rule as a table; _quadrature_moments forms it by orbits.
 _QA1, _QW1 = 0.06308901449150736, 0.05084490637021429
 _QA2, _QW2 = 0.24928674517088426, 0.11678627572642274
 _QB, _QC, _QW3 = 0.053145049844798724, 0.3103524510338045, 0.08285107561834815
@@ -669,6 +669,41 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
 
 
 @inner
+def _add_moments(q, w, m1, m2, m3):
+    wq = w * q
+    return m1 + wq, m2 + wq * q, m3 + wq * q * q
+
+
+@inner
+def _quadrature_moments(G00, G11, G22, G01, G02, G12):
+    """Means of r^2, r^4, r^6 over the triangle by the 12-point rule, from the Gram matrix G_ij =
+    u_i . u_j of its corners: at barycentric l, r^2 = sum l_i l_j G_ij. Within an orbit (a, a, b)
+    the three points share a^2 (tr G + 2 sum_{i<j} G_ij) and differ by two terms (half the work
+    of forming the points)."""
+    T = G00 + G11 + G22
+    U = G01 + G02 + G12
+    S0 = G01 + G02
+    S1 = G01 + G12
+    S2 = G02 + G12
+    m1 = 0.0
+    m2 = 0.0
+    m3 = 0.0
+    for a, w in ((_QA1, _QW1), (_QA2, _QW2)):
+        b = 1.0 - 2.0 * a
+        base = a * a * (T + 2.0 * U)
+        c1 = b * b - a * a
+        c2 = 2.0 * a * (b - a)
+        m1, m2, m3 = _add_moments(base + c1 * G00 + c2 * S0, w, m1, m2, m3)
+        m1, m2, m3 = _add_moments(base + c1 * G11 + c2 * S1, w, m1, m2, m3)
+        m1, m2, m3 = _add_moments(base + c1 * G22 + c2 * S2, w, m1, m2, m3)
+    for p, q, r in ((_QB, _QC, _QD), (_QC, _QB, _QD), (_QB, _QD, _QC), (_QD, _QB, _QC), (_QC, _QD, _QB),
+                    (_QD, _QC, _QB)):
+        q2 = p * p * G00 + q * q * G11 + r * r * G22 + 2.0 * (p * q * G01 + p * r * G02 + q * r * G12)
+        m1, m2, m3 = _add_moments(q2, _QW3, m1, m2, m3)
+    return m1, m2, m3
+
+
+@inner
 def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
     """One triangle wholly inside the ball, for a kernel that is one even polynomial (poly6):
     (ok, Rq, sw, N0, N1, N2, X, Y, d^2 / h^2), else ok False.
@@ -714,26 +749,14 @@ def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
     r1 = math.sqrt(uu1)
     r2 = math.sqrt(uu2)
     P = r0 * r1 * r2
-    X = (P + (u00 * u10 + u01 * u11 + u02 * u12) * r2 + (u00 * u20 + u01 * u21 + u02 * u22) * r1
-         + (u10 * u20 + u11 * u21 + u12 * u22) * r0)
+    G01 = u00 * u10 + u01 * u11 + u02 * u12
+    G02 = u00 * u20 + u01 * u21 + u02 * u22
+    G12 = u10 * u20 + u11 * u21 + u12 * u22
+    X = P + G01 * r2 + G02 * r1 + G12 * r0
     # the angle's error is about eps (3 |u_min| |N| + 16 P) / |X + iY|: kept below ~1e-13
     if X * X + Y * Y < _VOS_CLEAR2 * (9.0 * umin2 * NN + 256.0 * P * P):
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
-    m1 = 0.0
-    m2 = 0.0
-    m3 = 0.0
-    for k in range(12):
-        l1 = QUADRATURE[k, 0]
-        l2 = QUADRATURE[k, 1]
-        p0 = u00 + l1 * e10 + l2 * e20
-        p1 = u01 + l1 * e11 + l2 * e21
-        p2 = u02 + l1 * e12 + l2 * e22
-        q = p0 * p0 + p1 * p1 + p2 * p2
-        wq = QUADRATURE[k, 2] * q
-        m1 += wq
-        wq *= q
-        m2 += wq
-        m3 += wq * q
+    m1, m2, m3 = _quadrature_moments(uu0, uu1, uu2, G01, G02, G12)
     gmean = _EVG[kid, 0] + _EVG[kid, 1] * m1 + _EVG[kid, 2] * m2 + _EVG[kid, 3] * m3
     wmean = _EVW[kid, 0] + _EVW[kid, 1] * m1 + _EVW[kid, 2] * m2 + _EVW[kid, 3] * m3
     return True, 0.5 * Y * gmean, 0.5 * wmean, N0, N1, N2, X, Y, Y * Y / NN
