@@ -82,7 +82,7 @@ class Work(NamedTuple):
     edg_gv: np.ndarray     # and their gradient vectors dS2/dd1 n1 + dS2/dd2 n2
 
 
-@numba.njit(cache=True, inline="always")
+@inner
 def _index_of(items, n, value):
     """Position of ``value`` among ``items[:n]``, -1 if absent (the per-particle lists are short)."""
     for q in range(n):
@@ -91,7 +91,7 @@ def _index_of(items, n, value):
     return -1
 
 
-@numba.njit(cache=True, inline="always")
+@inner
 def _root(label, i):
     while label[i] != i:
         label[i] = label[label[i]]

@@ -75,7 +75,7 @@ class BVH(NamedTuple):
 # ---------------------------------------------------------------------------------------------
 # build
 # ---------------------------------------------------------------------------------------------
-@numba.njit(cache=True, inline="always")
+@inner
 def _swap(order, cen, i, j):
     t = order[i]
     order[i] = order[j]
@@ -219,7 +219,7 @@ def triangle_boxes(V, F):
 # ---------------------------------------------------------------------------------------------
 # queries
 # ---------------------------------------------------------------------------------------------
-@numba.njit(cache=True, inline="always")
+@inner
 def _box_d2(blo, bhi, i, x0, x1, x2):
     """Squared distance from the point to box i (0 inside). Branch-free (max, not if): box tests
     decide nothing predictable, and mispredicted branches made the bunny's queries 2x slower."""

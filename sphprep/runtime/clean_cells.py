@@ -39,7 +39,7 @@ SEES_ALL = 4
 MAX_LOCAL = 16
 
 
-@numba.njit(cache=True, inline="always")
+@inner
 def _has(items, n, value):
     for q in range(n):
         if items[q] == value:

@@ -31,7 +31,7 @@ from .jit import inner
 TWO_PI = 2.0 * math.pi
 
 
-@numba.njit(cache=True, inline="always")
+@inner
 def _seg9(px, py, pz, ax, ay, az, bx, by, bz):
     """(dist2, t code, qx, qy, qz) to segment [a, b]: code 0 = interior, 1 = at a, 2 = at b."""
     abx, aby, abz = bx - ax, by - ay, bz - az
@@ -174,7 +174,7 @@ def segment_distance2(p, a, b):
     return d2
 
 
-@numba.njit(cache=True, inline="always")
+@inner
 def _ray2(px, py, pz, ax, ay, az, ux, uy, uz):
     rx, ry, rz = px - ax, py - ay, pz - az
     t = rx * ux + ry * uy + rz * uz

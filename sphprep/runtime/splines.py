@@ -12,8 +12,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from .jit import inner
 
-@numba.njit(cache=True, inline="always")
+
+@inner
 def _weights(x, lo, inv_step, n):
     """Base index and the 4 cubic B-spline weights (and their x-derivatives) on a uniform axis."""
     u = (x - lo) * inv_step
