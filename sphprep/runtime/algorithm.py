@@ -5,7 +5,9 @@
 1. the far-field cell: a far cell answers at once, a clean near cell from its one plane, wedge
    or cone (clean_cells.py); otherwise the triangles within h of x, from the near cell's list (or
    the BVH); none: the side of the cell's centre or of the nearest triangle (path FAR);
-2. the side of x (solid or fluid) from the nearest of them and its pseudo-normal;
+2. the side of x (solid or fluid) from the nearest of them and its pseudo-normal. A particle that
+   a vertex without a table reaches (every near particle of a curved mesh) is integrated at once
+   instead, and takes its side from the sign of the triangle sum when that is sure;
 3. the active facets, shared edges and vertex residuals; the TABLE path serves x when every
    vertex in reach has a residual table, the active facets form one sheet, none of them is
    flagged non-planar, and the lists fit the work arrays; otherwise the EXACT path integrates
@@ -44,8 +46,9 @@ GROW = -1
 #: cone's sectors and rays), and C_v would not cancel; such particles take the exact path
 AT_H = 1e-9
 
-#: a triangle sum farther than this from 0 has a sure sign: its rounding is ~1e-13 at most (~100
-#: terms of at most 1 in size, each good to a few eps), and gamma' there lies within 1e-9 of 0 or 1
+#: a triangle sum farther than this from 0 has a sure sign: n terms of at most ~1 in size, each
+#: good to a few eps, round to ~n eps (1e-13 for n = 500); a particle whose sum is closer to 0
+#: (gamma' within 1e-9 of 0 or 1) takes its side from the nearest triangle instead
 SUM_CLEAR = 1e-9
 
 #: capacity of the per-particle feature lists; a particle that needs more takes the exact path
