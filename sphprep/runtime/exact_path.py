@@ -31,7 +31,11 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   coefficient depends on d only; summed over the three signed sub-triangles the wedge angles add
   up to Span = 2 pi (foot inside) or 0 (outside), so the outside angle is Span - sum of the
   in-ball angles, and is exactly 0 without any atan2 when all three corners lie in the ball;
-- the kernel pieces' slot sums are folded into one coefficient set per interval.
+- the kernel pieces' slot sums are folded into one coefficient set per interval;
+- for poly6, a triangle wholly inside the ball takes the split F(r) = r^3 g(r^2):
+  R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t, a degree-6 polynomial (12-point rule) plus the
+  Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball`);
+- atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches).
 
 Kernels by integer id: 0 = poly6, 1 = cubic, 2 = wendland (DESIGN §1; h = support radius).
 
