@@ -103,6 +103,16 @@ def _root(label, i):
 
 
 @inner
+def _plane_within(V, faces, face_normal, t, x0, x1, x2, h2):
+    """Whether triangle t's plane may lie within h of x: clearly beyond h (never "at h", AT_H)
+    rules the triangle out before any closest-point or integral work."""
+    f = faces[t]
+    dn = ((x0 - V[f[0], 0]) * face_normal[t, 0] + (x1 - V[f[0], 1]) * face_normal[t, 1]
+          + (x2 - V[f[0], 2]) * face_normal[t, 2])
+    return dn * dn < h2 * (1.0 + 4.0 * AT_H)
+
+
+@inner
 def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
               vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
               edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
@@ -400,10 +410,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 # sign to be sure, the particle goes the general way below
                 for i in range(n_cand):
                     t = tri[i]
-                    f = faces[t]
-                    dn = ((x0 - V[f[0], 0]) * face_normal[t, 0] + (x1 - V[f[0], 1]) * face_normal[t, 1]
-                          + (x2 - V[f[0], 2]) * face_normal[t, 2])
-                    if dn * dn < h2 * (1.0 + 4.0 * AT_H):
+                    if _plane_within(V, faces, face_normal, t, x0, x1, x2, h2):
                         kept[n_kept] = t
                         n_kept += 1
                 R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, kept, n_kept, vertices, faces, h,
@@ -421,11 +428,9 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
             for i in range(n_cand if not skip_closest else 0):
                 t = tri[i]
                 f = faces[t]
-                # the plane first: a triangle whose plane is clearly beyond h (never "at h") is skipped
-                # without the closest-point test, which branches on every Voronoi region
-                dn = ((x0 - V[f[0], 0]) * face_normal[t, 0] + (x1 - V[f[0], 1]) * face_normal[t, 1]
-                      + (x2 - V[f[0], 2]) * face_normal[t, 2])
-                if dn * dn >= h2 * (1.0 + 4.0 * AT_H):
+                # the plane first: a triangle whose plane is clearly beyond h is skipped without the
+                # closest-point test, which branches on every Voronoi region
+                if not _plane_within(V, faces, face_normal, t, x0, x1, x2, h2):
                     continue
                 d2, region, k, qx, qy, qz = closest_on_triangle9(
                     x0, x1, x2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1], V[f[1], 2],

@@ -826,6 +826,13 @@ def triangle_term(x, a, b, c, h, kernel_id, side):
 # sums over triangles, points on the surface
 # ---------------------------------------------------------------------------------------
 @inner
+def _surface_tol(x0, x1, x2, h):
+    """tau in units of h: x within tau of a triangle counts as on the surface (1e-11 h, or the
+    rounding of x's own coordinates)."""
+    return 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
+
+
+@inner
 def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
     """(sum R_t, grad gamma' (3), min dist^2 / h^2) over ids[:n_ids] (or all faces with a
     bounding-sphere rejection when use_all)."""
@@ -838,8 +845,7 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
     # triangles wholly inside the ball (an even kernel): their solid angles' arguments multiplied
     # as complex numbers, one atan2 per 7 (octant estimates, each within pi/8, then unwrap exactly)
     even = _EVEN[kid] != 0
-    tau = 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) * invh
-    tau2 = tau * tau
+    tau2 = _surface_tol(x0, x1, x2, h) ** 2
     PR = 1.0
     PI = 0.0
     est = 0.0
@@ -978,7 +984,7 @@ def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
     ind = 1.0 if inside else 0.0
     side = -1.0 if inside else 1.0
     R, g0, g1, g2, best = _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side)
-    tau = 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
+    tau = _surface_tol(x0, x1, x2, h)
     if best >= tau * tau:
         return ind + R, g0, g1, g2
     # on the surface (within rounding): mean of the two sides along the pseudo-normal
@@ -1024,8 +1030,7 @@ def side_free_sum9(x0, x1, x2, tri_ids, n_tri, V, F, h, kernel_id):
     gamma' = ind + sum lies strictly in (0, 1), so a sum clear of 0 by more than its rounding gives
     the side: ind = 1 exactly when it is negative (the caller decides what is clear)."""
     R, g0, g1, g2, best = _sum(x0, x1, x2, tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, 1.0)
-    tau = 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
-    return R, g0, g1, g2, best, tau * tau
+    return R, g0, g1, g2, best, _surface_tol(x0, x1, x2, h) ** 2
 
 
 @numba.njit(cache=True, fastmath=False)
