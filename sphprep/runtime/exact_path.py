@@ -66,7 +66,7 @@ from numba import prange
 
 from sphprep.errors import SphprepError
 
-from .jit import inner
+from .jit import inlined, inner
 
 __all__ = ["KERNEL_IDS", "kernel_id", "radial_tables", "triangle_term", "triangle_term_scalar",
            "solid_fraction", "solid_fraction_batch"]
@@ -76,6 +76,7 @@ KERNEL_IDS = {"poly6": 0, "cubic": 1, "wendland": 2}
 
 _NPOW = 9  # coefficients of r^0 .. r^8
 _TWO_PI = 2.0 * math.pi
+_INV_TWO_PI = 1.0 / _TWO_PI
 _PI8 = math.pi / 8.0
 _3PI8 = 3.0 * math.pi / 8.0
 _EPS = float(np.finfo(np.float64).eps)
@@ -236,7 +237,7 @@ def radial_tables(kernel):
 # ---------------------------------------------------------------------------------------
 # one sub-triangle's in-ball interval
 # ---------------------------------------------------------------------------------------
-@inner
+@inlined  # one call site
 def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     """sum_m GRD[kid,p,m] Delta D'_m and sum_m GWD[kid,p,m] Delta D'_m over t in [A, B], where D'_m is
     D_m without its Psi part (for odd m, D_m = D'_m - |d|^m Psi; that part is summed per triangle).
@@ -294,7 +295,7 @@ def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     return sR, sW
 
 
-@inner
+@inlined
 def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     """One sub-triangle (foot, a_i, a_j), signed by ell_s != 0, on the part of its edge inside the
     ball of radius b (b2 = b^2) of kernel piece p.
@@ -411,7 +412,7 @@ def _atan2(y, x):
     c = k * (1.0 / 64.0)
     d = (t - c) / (1.0 + t * c)
     z = d * d
-    a = _ATAN_TABLE[k, 0] + (_ATAN_TABLE[k, 1] + (d - d * z * (1.0 / 3.0 - z * (0.2 - z * (1.0 / 7.0 - z / 9.0)))))
+    a = _ATAN_TABLE[k, 0] + (_ATAN_TABLE[k, 1] + (d - d * z * (1.0 / 3.0 - z * (0.2 - z * (1.0 / 7.0 - z * (1.0 / 9.0))))))
     if swap:
         a = (_PI2_HI - a) + _PI2_LO
     if x < 0.0:
@@ -434,10 +435,10 @@ def _octant(X, Y):
 def _unwrap(PR, PI, est):
     """The sum of the arguments of the factors of PR + i PI, given their octant estimates' sum."""
     g = _atan2(PI + 0.0, PR)
-    return g + _TWO_PI * math.floor((est - g) / _TWO_PI + 0.5)
+    return g + _TWO_PI * math.floor((est - g) * _INV_TWO_PI + 0.5)  # est - g: 2 pi k to within 7 pi / 8
 
 
-@inner
+@inlined
 def _poly(kid, tab, p, r):
     out = 0.0
     for m in range(tab.shape[2] - 1, -1, -1):
@@ -639,7 +640,7 @@ def _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh):
             (b2 - x2) * invh, (c0 - x0) * invh, (c1 - x1) * invh, (c2 - x2) * invh)
 
 
-@inner
+@inlined
 def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
     """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) from raw coordinates (frame on the fly)."""
     u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
@@ -678,7 +679,7 @@ def _add_moments(q, w, m1, m2, m3):
     return m1 + wq, m2 + wq * q, m3 + wq * q * q
 
 
-@inner
+@inlined  # one call site
 def _quadrature_moments(G00, G11, G22, G01, G02, G12):
     """Means of r^2, r^4, r^6 over the triangle by the 12-point rule, from the Gram matrix G_ij =
     u_i . u_j of its corners: at barycentric l, r^2 = sum l_i l_j G_ij. Within an orbit (a, a, b)
@@ -707,7 +708,7 @@ def _quadrature_moments(G00, G11, G22, G01, G02, G12):
     return m1, m2, m3
 
 
-@inner
+@inlined
 def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
     """One triangle wholly inside the ball, for a kernel that is one even polynomial (poly6):
     (ok, Rq, sw, N0, N1, N2, X, Y, d^2 / h^2), else ok False.
