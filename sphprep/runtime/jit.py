@@ -1,4 +1,4 @@
-"""The compile options shared by the runtime's compiled functions."""
+"""The compile options shared by the runtime's compiled functions: plain inner calls, and numba-inlined pieces."""
 import numba
 
 #: a function that only compiled code calls: no CPython or C wrapper to build (a 2 to 4 s shorter
