@@ -537,6 +537,12 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
     # outside angles: needed only where some corner lies outside the piece's ball
     need_last = umax2 >= _BR2[kid, nb - 1]
     need_inner = nb == 2 and pt == 0 and umax2 >= _BR2[kid, 0]
+    els = (el_0, el_1, el_2)
+    ads = (ad_0, ad_1, ad_2)
+    t0s = (t0_0, t0_1, t0_2)
+    t1s = (t1_0, t1_1, t1_2)
+    uus = (uu0, uu1, uu2, uu0)
+    rs = (r0, r1, r2, r0)
     R = 0.0
     Wt = 0.0
     sphi0 = 0.0
@@ -553,26 +559,14 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
         eQ = 0.0
         mR = 0.0
         sW = 0.0
-        if el_0 != 0.0:
-            ok, X, Y, PX, PY, rr, ww = _interval(el_0, ad_0, t0_0, t1_0, uu0, uu1, r0, r1, bb2, bb, kid, p, need_phi)
-            if ok:
-                PR, PI = PR * X - PI * Y, PR * Y + PI * X
-                eP += _octant(X, Y)
-                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
-                eQ += _octant(PX, PY)
-                mR += rr
-                sW += ww
-        if el_1 != 0.0:
-            ok, X, Y, PX, PY, rr, ww = _interval(el_1, ad_1, t0_1, t1_1, uu1, uu2, r1, r2, bb2, bb, kid, p, need_phi)
-            if ok:
-                PR, PI = PR * X - PI * Y, PR * Y + PI * X
-                eP += _octant(X, Y)
-                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
-                eQ += _octant(PX, PY)
-                mR += rr
-                sW += ww
-        if el_2 != 0.0:
-            ok, X, Y, PX, PY, rr, ww = _interval(el_2, ad_2, t0_2, t1_2, uu2, uu0, r2, r0, bb2, bb, kid, p, need_phi)
+        # the three edges in one loop over homogeneous tuples: one inlined copy of _interval (LLVM
+        # unrolls the loop), not three for numba to type
+        for e in range(3):
+            el = els[e]
+            if el == 0.0:
+                continue
+            ok, X, Y, PX, PY, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e], rs[e + 1],
+                                                 bb2, bb, kid, p, need_phi)
             if ok:
                 PR, PI = PR * X - PI * Y, PR * Y + PI * X
                 eP += _octant(X, Y)
