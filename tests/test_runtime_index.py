@@ -472,3 +472,43 @@ def test_near_cell_lists_give_the_bvh_answer(name):
     a, b = with_lists.evaluate(X), bvh_only.evaluate(X)
     assert np.array_equal(a.gamma, b.gamma) and np.array_equal(a.gradient, b.gradient)
     assert (a.gamma == 1.0).any() and ((a.gamma > 0.0) & (a.gamma < 1.0)).mean() > 0.3  # far and band particles
+
+
+@pytest.mark.parametrize("lists", [True, False])
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_particles_with_more_triangles_than_the_work_arrays_hold(shape, lists):
+    """A particle with more candidate triangles than the work arrays hold (256 at first) makes the
+    evaluator grow them and resume at that particle (algorithm.GROW): the answer is the exact
+    reference's, on the exact path (a fine sphere) and the table path (a box whose faces are split
+    into thousands of coplanar triangles), from the near cells' lists and from the BVH alone."""
+    import trimesh
+    import sphprep
+    from sphprep.exact.reference import Reference
+    from sphprep.prep.scene import prepare_mesh
+    from sphprep.runtime.boundary import Boundary
+
+    if shape == "sphere":
+        mesh, h = trimesh.creation.icosphere(5), 0.5  # ~1,300 triangles within h of a surface point
+    else:
+        mesh = trimesh.creation.box(extents=[1.0, 1.0, 1.0])
+        for _ in range(5):
+            mesh = mesh.subdivide()  # 12 * 4^5 coplanar triangles; ~600 within h of a face point
+        h = 0.2
+    sc = prepare_mesh(mesh, h=h)
+    tables = sphprep.default_tables("poly6", h=h) if shape == "sphere" else sphprep.bake_tables(h, "poly6", scene=sc)
+    b = Boundary(sc, tables, threads=1)
+    if not lists:
+        state = b.__getstate__()
+        state["model"] = state["model"]._replace(cell_clean=np.zeros(0, np.int32), cell_index=np.zeros(0, np.int64),
+                                                 cell_start=np.zeros(0, np.int32), cell_slots=np.zeros(0, np.int32))
+        b.__setstate__(state)
+    m = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
+    pts, fid = trimesh.sample.sample_surface(m, 300, seed=2)
+    X = pts + m.face_normals[fid] * RNG.uniform(-0.9 * h, 0.9 * h, 300)[:, None]
+    r = b.evaluate(X, diagnostics=True)
+    g, gg = Reference(sc.vertices, sc.faces, h).evaluate(X)
+    tol = 1e-12 if shape == "sphere" else 5e-6  # the exact path; the scene tables' precision
+    assert np.abs(r.gamma - g).max() < tol
+    assert np.abs(r.gradient - gg).max() * h < 1e3 * tol
+    path = r.diagnostics["path"]
+    assert (path == (2 if shape == "sphere" else 1)).mean() > 0.9  # EXACT / TABLE

@@ -376,19 +376,18 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                             r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv = core, c0, c1, c2, TABLE, r_nf, r_ne, 0
                             break
                 # the near cell's list holds every triangle whose box can come within h of its points:
-                # the same box test as the BVH query, over a short contiguous list
+                # the same box test as the BVH query, over a short contiguous list, without branches
+                # (half the entries would mispredict) and with unsigned indices (no wraparound code)
                 n_cand = 0
-                cap = tri.shape[0]
+                last = tri.shape[0] - 1
                 for q in range(cell_start[rank], cell_start[rank + 1]):
-                    sl = cell_slots[q]
-                    if _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2:
-                        if n_cand < cap:
-                            tri[n_cand] = tri_order[sl]
-                        n_cand += 1
+                    sl = np.uint64(cell_slots[q])
+                    tri[min(n_cand, last)] = tri_order[sl]
+                    n_cand += _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2
             else:
                 n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
                                     tri_item_hi, tri_order, x0, x1, x2, h, tri, stack)
-            if n_cand > tri.shape[0]:
+            if n_cand >= tri.shape[0]:  # full (the branch-free writes may have overwritten the last)
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, GROW, n_cand, 0, 0, False
                 break
             # counters start as np.int64, not a literal 0 (and flags as np.bool_): numba would compile

@@ -857,9 +857,10 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
             lim = h + crad[t]
             if dx * dx + dy * dy + dz * dz >= lim * lim:
                 continue
-        i = F[t, 0]
-        j = F[t, 1]
-        l = F[t, 2]
+        # unsigned vertex ids: numba emits no negative-index wraparound for them
+        i = np.uint64(F[t, 0])
+        j = np.uint64(F[t, 1])
+        l = np.uint64(F[t, 2])
         if even:
             ok, rq, sw, N0, N1, N2, X, Y, d2 = _in_ball(x0, x1, x2, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1],
                                                        V[j, 2], V[l, 0], V[l, 1], V[l, 2], invh, kid, tau2)
