@@ -207,7 +207,7 @@ _EVEN, _EVG, _EVW = _even_tables()
 # A symmetric 12-point rule on the triangle, exact for polynomials of degree 6 (the degree of W and
 # of F(r)/r^3 in the corners for poly6), as (l1, l2, weight) with sum(weight) = 1: two orbits
 # (a, a, 1 - 2a) and one (b, c, 1 - b - c). Solved for this project from the moment equations of the
-# 28 monomials (Newton, residual 6e-17); tests/test_exact_path.py checks each monomial against
+# 28 monomials (Newton, residual 6e-17); tests/test_runtime_exact_path.py checks each monomial against
 # i! j! 2 / (i + j + 2)!. QUADRATURE is the rule as a table; _quadrature_moments forms it by orbits.
 _QA1, _QW1 = 0.06308901449150736, 0.05084490637021429
 _QA2, _QW2 = 0.24928674517088426, 0.11678627572642274
@@ -397,7 +397,8 @@ with localcontext() as _ctx:
 
 @inner
 def _atan2(y, x):
-    """atan2 to 2 ulp (measured over 4e6 pairs against numpy's), in about 8 ns against libm's 21 ns:
+    """atan2 to 2 ulp of numpy's (4e5 random pairs and the special values, in the tests), in about
+    8 ns against libm's 21 ns:
     atan(t) = atan(c) + atan((t - c) / (1 + t c)) with t = min / max of |x|, |y|, c the nearest
     k / 64 (t - c is exact) and five terms of the series for the rest (|.| <= 1/128); then the
     octant. Zeros, infinities and NaN go to libm."""
@@ -413,7 +414,8 @@ def _atan2(y, x):
     c = k * (1.0 / 64.0)
     d = (t - c) / (1.0 + t * c)
     z = d * d
-    a = _ATAN_TABLE[k, 0] + (_ATAN_TABLE[k, 1] + (d - d * z * (1.0 / 3.0 - z * (0.2 - z * (1.0 / 7.0 - z * (1.0 / 9.0))))))
+    series = d - d * z * (1.0 / 3.0 - z * (0.2 - z * (1.0 / 7.0 - z * (1.0 / 9.0))))
+    a = _ATAN_TABLE[k, 0] + (_ATAN_TABLE[k, 1] + series)
     if swap:
         a = (_PI2_HI - a) + _PI2_LO
     if x < 0.0:

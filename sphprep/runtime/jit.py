@@ -8,5 +8,7 @@ inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, cache=True, _
 #: a function of the exact path's per-triangle work that LLVM would leave as a call (too large for
 #: its inliner): numba inlines it into its caller before typing, so that the triangle loop is one
 #: body that LLVM schedules whole (measured: 9 to 11 % off the curved meshes' exact path, and no
-#: longer cold compile). Costs one copy of the function's IR per call site, so only for few sites
+#: longer cold compile). Costs one copy of the function's IR per call site for numba to type: for
+#: small functions (_poly, 9 sites: 2 to 4 % when inlined) or one or two sites (_core loops over its
+#: three edges so that _interval has one)
 inlined = numba.njit(cache=True, _nrt=False, inline="always")
