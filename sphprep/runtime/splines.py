@@ -14,6 +14,8 @@ import numpy as np
 
 from .jit import inner
 
+_SIXTH = 1.0 / 6.0  # a multiplication: LLVM keeps x / 6.0 a division (1/6 is not exact in binary)
+
 
 @inner
 def _weights(x, lo, inv_step, n):
@@ -29,15 +31,16 @@ def _weights(x, lo, inv_step, n):
     t2 = t * t
     t3 = t2 * t
     inv = inv_step
-    w0 = s * s * s / 6.0
-    w1 = (3.0 * t3 - 6.0 * t2 + 4.0) / 6.0
-    w2 = (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) / 6.0
-    w3 = t3 / 6.0
+    w0 = s * s * s * _SIXTH
+    w1 = (3.0 * t3 - 6.0 * t2 + 4.0) * _SIXTH
+    w2 = (-3.0 * t3 + 3.0 * t2 + 3.0 * t + 1.0) * _SIXTH
+    w3 = t3 * _SIXTH
     g0 = -0.5 * s * s * inv
     g1 = (1.5 * t2 - 2.0 * t) * inv
     g2 = (-1.5 * t2 + t + 0.5) * inv
     g3 = 0.5 * t2 * inv
-    return i - 1, w0, w1, w2, w3, g0, g1, g2, g3
+    # unsigned: numba emits no negative-index wraparound for the 16 to 64 coefficient loads
+    return np.uint64(i - 1), w0, w1, w2, w3, g0, g1, g2, g3
 
 
 @numba.njit(cache=True, _nrt=False)
@@ -54,10 +57,11 @@ def hermite(values, tangents, lo, inv_step, u):
     if i > n - 2:
         i = n - 2
     t = x - i
-    f0 = values[i]
-    f1 = values[i + 1]
-    g0 = tangents[i]
-    g1 = tangents[i + 1]
+    k = np.uint64(i)  # 0 <= i here: no wraparound code
+    f0 = values[k]
+    f1 = values[k + np.uint64(1)]
+    g0 = tangents[k]
+    g1 = tangents[k + np.uint64(1)]
     t2 = t * t
     t3 = t2 * t
     v = (2 * t3 - 3 * t2 + 1) * f0 + (t3 - 2 * t2 + t) * g0 + (-2 * t3 + 3 * t2) * f1 + (t3 - t2) * g1
@@ -76,9 +80,13 @@ def bspline2(coef, lo0, inv0, lo1, inv1, x0, x1):
     g0 = 0.0
     g1 = 0.0
     for p in range(4):
-        row = i0 + p
-        r = (coef[row, i1] * b0 + coef[row, i1 + 1] * b1 + coef[row, i1 + 2] * b2 + coef[row, i1 + 3] * b3)
-        dr = (coef[row, i1] * db0 + coef[row, i1 + 1] * db1 + coef[row, i1 + 2] * db2 + coef[row, i1 + 3] * db3)
+        row = i0 + np.uint64(p)
+        r0 = coef[row, i1]
+        r1 = coef[row, i1 + np.uint64(1)]
+        r2 = coef[row, i1 + np.uint64(2)]
+        r3 = coef[row, i1 + np.uint64(3)]
+        r = r0 * b0 + r1 * b1 + r2 * b2 + r3 * b3
+        dr = r0 * db0 + r1 * db1 + r2 * db2 + r3 * db3
         v += wa[p] * r
         g0 += dwa[p] * r
         g1 += wa[p] * dr
@@ -104,10 +112,14 @@ def bspline3(coef, lo, inv_step, x0, x1, x2):
         sb = 0.0
         sc = 0.0
         for q in range(4):
-            j = i1 + q
-            c = coef[i0 + p, j]
-            r = c[i2] * c0 + c[i2 + 1] * c1 + c[i2 + 2] * c2 + c[i2 + 3] * c3
-            dr = c[i2] * dc0 + c[i2 + 1] * dc1 + c[i2 + 2] * dc2 + c[i2 + 3] * dc3
+            j0 = i0 + np.uint64(p)
+            j1 = i1 + np.uint64(q)
+            r0 = coef[j0, j1, i2]
+            r1 = coef[j0, j1, i2 + np.uint64(1)]
+            r2 = coef[j0, j1, i2 + np.uint64(2)]
+            r3 = coef[j0, j1, i2 + np.uint64(3)]
+            r = r0 * c0 + r1 * c1 + r2 * c2 + r3 * c3
+            dr = r0 * dc0 + r1 * dc1 + r2 * dc2 + r3 * dc3
             sv += wb[q] * r
             sb += dwb[q] * r
             sc += wb[q] * dr
