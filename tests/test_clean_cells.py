@@ -52,7 +52,7 @@ def _without_clean_cells(b: Boundary) -> Boundary:
 def _cell_kinds(m, pts):
     kinds = np.full(len(pts), NOT_CLEAN)
     for n, x in enumerate(pts):
-        c = cell_of(m.grid_lo, m.grid_cell, m.grid_shape, *x)
+        c = cell_of(m.grid_lo, 1.0 / m.grid_cell, m.grid_shape, *x)
         if c >= 0 and m.grid_state[c] < 0:
             kinds[n] = m.cell_clean[near_rank(m.cell_index, c)] & 3
     return kinds

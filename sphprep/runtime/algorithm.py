@@ -316,6 +316,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
     RR = rotation
     TT = translation
     inv_h = 1.0 / h
+    inv_cell = 1.0 / grid_cell
     for ip in range(start, stop):
         # body frame: R^T (x - t)
         y0 = points[ip, 0] - TT[0]
@@ -325,7 +326,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
         x1 = RR[0, 1] * y0 + RR[1, 1] * y1 + RR[2, 1] * y2
         x2 = RR[0, 2] * y0 + RR[1, 2] * y1 + RR[2, 2] * y2
         while True:  # one pass; each outcome sets the r_* results and breaks
-            cell = cell_of(grid_lo, grid_cell, grid_shape, x0, x1, x2)
+            cell = cell_of(grid_lo, inv_cell, grid_shape, x0, x1, x2)
             st = outside if cell < 0 else grid_state[cell]
             if st >= 0:  # a far cell: no surface within h of any of its points
                 r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = float(st), 0.0, 0.0, 0.0, FAR, 0, 0, 0, st == 1

@@ -209,11 +209,13 @@ def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
 
 
 @numba.njit(cache=True, inline="always")
-def cell_of(grid_lo, grid_cell, grid_shape, x0, x1, x2):
-    """Index of the point's grid cell, -1 outside the grid."""
-    i = math.floor((x0 - grid_lo[0]) / grid_cell)
-    j = math.floor((x1 - grid_lo[1]) / grid_cell)
-    k = math.floor((x2 - grid_lo[2]) / grid_cell)
+def cell_of(grid_lo, inv_cell, grid_shape, x0, x1, x2):
+    """Index of the point's grid cell, -1 outside the grid; ``inv_cell`` is 1 / the cell size (three
+    divisions per particle cost 5 to 10 % of a far particle; the rounding this adds to the cell
+    index is of the kind the cells' margins already cover)."""
+    i = math.floor((x0 - grid_lo[0]) * inv_cell)
+    j = math.floor((x1 - grid_lo[1]) * inv_cell)
+    k = math.floor((x2 - grid_lo[2]) * inv_cell)
     if i < 0 or j < 0 or k < 0 or i >= grid_shape[0] or j >= grid_shape[1] or k >= grid_shape[2]:
         return -1
     return (i * grid_shape[1] + j) * grid_shape[2] + k
