@@ -616,13 +616,6 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
 
 
 @inner
-def _core_k(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
-            s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side):
-    return _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
-                 s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side)
-
-
-@inner
 def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
     """All three corners beyond one face of the cube [-1, 1]^3 (then the triangle misses the ball)."""
     return ((u00 >= 1.0 and u10 >= 1.0 and u20 >= 1.0) or (u00 <= -1.0 and u10 <= -1.0 and u20 <= -1.0)
@@ -664,9 +657,9 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
     i1 = 1.0 / math.sqrt(e10 * e10 + e11 * e11 + e12 * e12)
     i2 = 1.0 / math.sqrt(e20 * e20 + e21 * e21 + e22 * e22)
     xinf = max(abs(x0), abs(x1), abs(x2)) * invh
-    R, Wt, dist2 = _core_k(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
-                           e00 * i0, e01 * i0, e02 * i0, e10 * i1, e11 * i1, e12 * i1, e20 * i2, e21 * i2, e22 * i2,
-                           lt01, lt12, lt20, xinf, kid, side)
+    R, Wt, dist2 = _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
+                         e00 * i0, e01 * i0, e02 * i0, e10 * i1, e11 * i1, e12 * i1, e20 * i2, e21 * i2, e22 * i2,
+                         lt01, lt12, lt20, xinf, kid, side)
     return R, Wt, n0, n1, n2, dist2
 
 
