@@ -1,6 +1,6 @@
 """Profile the compiled runtime with perf: name the jitted functions, then run one case in a loop.
 
-    perf record -F 4000 -o perf.data -- python benchmarks/profile_runtime.py [bunny|spot|box] [H_EDGES] [SECONDS]
+    perf record -F 4000 -o perf.data -- python benchmarks/profile_runtime.py [bunny|spot|box|corner] [H_EDGES] [SECONDS]
     perf report -i perf.data --no-children --sort symbol
 
 The set-up and the compile (about 30 s) are recorded too: give SECONDS well above that (default
@@ -18,8 +18,8 @@ to list), so the script compiles into a fresh temporary cache, about 25 s, unles
 is set.
 
 Cases: band particles of ../shared/meshes/bunny.off or spot.ply at ``H_EDGES`` mean edges (default
-4), generic tables; or ``box``: particles within h of an edge of the unit box container, h = 0.05,
-scene tables. One thread.
+4), generic tables; or ``box`` (``corner``): particles within h of an edge (a corner) of the unit
+box container, h = 0.05, scene tables. One thread.
 """
 from __future__ import annotations
 
@@ -44,11 +44,12 @@ from sphprep.runtime.boundary import Boundary  # noqa: E402
 
 
 def case(name: str, mult: float):
-    if name == "box":
+    if name in ("box", "corner"):
         h = 0.05
         sc = prepare_mesh(trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]]), fluid="inside", h=h)
         rng = np.random.default_rng(0)
-        p = np.c_[rng.uniform(2 * h, 1 - 2 * h, 20000), rng.uniform(0, h, (20000, 2))]
+        p = rng.uniform(0, h, (20000, 3)) if name == "corner" else \
+            np.c_[rng.uniform(2 * h, 1 - 2 * h, 20000), rng.uniform(0, h, (20000, 2))]
         return Boundary(sc, sphprep.bake_tables(h, "poly6", scene=sc), threads=1), p
     path = SHARED / {"bunny": "bunny.off", "spot": "spot.ply"}[name]
     if not path.exists():
