@@ -28,7 +28,7 @@ from .distance import _seg9, closest_on_triangle9, cone_features
 from .table_blocks import NO_TABLE, cone_covers, plane
 from .table_blocks import cone_inlined as cone
 from .table_blocks import edge_inlined as edge
-from .jit import inner
+from .jit import inlined, inner
 
 #: cell kinds, in the low two bits of a near cell's code; bit 2 (SEES_ALL): every point of the cell
 #: lies within h of the surface; the feature id is code >> 3
@@ -216,7 +216,7 @@ def clean_plane(facet_normal, facet_offset, plane_values, plane_tangents, plane_
     return True, True, s1, c * nrm[0], c * nrm[1], c * nrm[2], 1, 0, 0, inside
 
 
-@inner
+@inlined  # one call site (evaluate_block)
 def clean_wedge(facet_normal, facet_offset, edge_facets, edge_points, edge_convex, edge_beta, edge_inv_2sin,
                 edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo,
                 slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, h, inv_h, i, x0, x1, x2):
@@ -294,7 +294,7 @@ def clean_wedge(facet_normal, facet_offset, edge_facets, edge_points, edge_conve
     return True, True, value, g0, g1, g2, int(act_a) + int(act_b), int(act_e), 0, inside
 
 
-@inner
+@inlined  # one call site (evaluate_block)
 def clean_cone(vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle, vertex_sector_reflex,
                vertex_kind, vertex_rotation, vertex_octants, facet_normal, octant, octant_lo,
                octant_inv_step, vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, h, inv_h, i, x0, x1, x2,
