@@ -384,7 +384,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 last = tri.shape[0] - 1
                 for q in range(cell_start[rank], cell_start[rank + 1]):
                     sl = np.uint64(cell_slots[q])
-                    tri[min(n_cand, last)] = tri_order[sl]
+                    tri[min(n_cand, last)] = sl  # a slot is its triangle id (model.py)
                     n_cand += _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2
             else:
                 n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,

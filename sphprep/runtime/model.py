@@ -293,6 +293,12 @@ def build_model(scene: Any, tables: Any) -> Model:
     vtx = build_bvh(vpos - reach[:, None], vpos + reach[:, None]) if n_vertices else \
         BVH(*[np.zeros((0, 3))] * 2, *[np.zeros(0, np.int64)] * 2, *[np.zeros((0, 3))] * 2, np.zeros(0, np.int64))
     edge_pn = _f8(scene.edge_pseudonormal, (-1, 3, 3))
+    # triangles renumbered in the BVH's slot order: a slot is then its triangle's id (``tri_order``
+    # is the identity), and the near-cell scan stores slots without the dependent load of
+    # tri_order[slot] (A/B, one thread: curved meshes at h = 1 edge 0.95 and 0.96)
+    perm = tri.order
+    F, face_facet, face_normal, edge_pn = F[perm], face_facet[perm], face_normal[perm], edge_pn[perm]
+    tri = tri._replace(order=np.arange(len(perm), dtype=np.int64))
     vertex_pn = _f8(scene.vertex_pseudonormal, (-1, 3))
     grid = far_field(tri, V, F, face_normal, edge_pn, vertex_pn, h)
     outside = FAR_SOLID if float(scene.signed_volume) < 0.0 else FAR_FLUID  # a container's solid is unbounded
