@@ -405,16 +405,12 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                                    vsel, stack)
             skip_closest = False
             if nv < 0:
-                # the exact path over the plane test's survivors, without their closest points (every
+                # the exact path over the box test's candidates, without their closest points (every
                 # particle of a curved mesh comes here): the sum's sign gives the side, and a triangle
                 # beyond h adds exactly 0. Near the surface itself, or with a sum too close to 0 for its
-                # sign to be sure, the particle goes the general way below
-                for i in range(n_cand):
-                    t = tri[i]
-                    if _plane_within(V, faces, face_normal, t, x0, x1, x2, h2):
-                        kept[n_kept] = t
-                        n_kept += 1
-                R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, kept, n_kept, vertices, faces, h,
+                # sign to be sure, the particle goes the general way below. No plane test first: on
+                # curved meshes it rules out 2 to 4 % of the candidates, for a dependent load each
+                R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h,
                                                              kernel_id)
                 if best_u >= 1.0:  # no triangle within h
                     n_kept = 0
