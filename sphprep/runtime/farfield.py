@@ -210,9 +210,10 @@ def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
 
 @numba.njit(cache=True, inline="always")
 def cell_of(grid_lo, inv_cell, grid_shape, x0, x1, x2):
-    """Index of the point's grid cell, -1 outside the grid; ``inv_cell`` is 1 / the cell size (three
-    divisions per particle cost 5 to 10 % of a far particle; the rounding this adds to the cell
-    index is of the kind the cells' margins already cover)."""
+    """Index of the point's grid cell, -1 outside the grid; ``inv_cell`` is 1 / the cell size (a
+    multiplication, not three divisions per particle: the uniform tank, three quarters far, ran
+    0.98 of the time; the rounding this adds to the cell index is of the kind the cells' margins
+    already cover)."""
     i = math.floor((x0 - grid_lo[0]) * inv_cell)
     j = math.floor((x1 - grid_lo[1]) * inv_cell)
     k = math.floor((x2 - grid_lo[2]) * inv_cell)
