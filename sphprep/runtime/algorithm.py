@@ -413,16 +413,13 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 # curved meshes it rules out 2 to 4 % of the candidates, for a dependent load each
                 R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h,
                                                              kernel_id)
-                if best_u >= 1.0:  # no triangle within h
-                    n_kept = 0
+                if best_u >= 1.0:  # no triangle within h: "none kept" below
                     skip_closest = True
                 elif best_u >= tau2 and abs(R) > SUM_CLEAR:
                     ins = R < 0.0
                     r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
                         (1.0 if ins else 0.0) + R, g0, g1, g2, EXACT, 0, 0, 0, ins)
                     break
-                else:
-                    n_kept = 0
             for i in range(n_cand if not skip_closest else 0):
                 t = tri[i]
                 f = faces[t]
