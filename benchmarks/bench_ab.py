@@ -33,6 +33,9 @@ import sphprep
 from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.boundary import Boundary
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_runtime import box_band  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "meshes"
 BASE = "sph_ab_base"
@@ -53,10 +56,7 @@ def case(name: str, rng):
         h = 0.05
         sc = prepare_mesh(trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]]), fluid="inside", h=h)
         n = 200_000
-        p = {"wall": lambda: np.c_[rng.uniform(2 * h, 1 - 2 * h, (n, 2)), rng.uniform(0, h, n)],
-             "edge": lambda: np.c_[rng.uniform(2 * h, 1 - 2 * h, n), rng.uniform(0, h, (n, 2))],
-             "corner": lambda: rng.uniform(0, h, (n, 3)),
-             "tank": lambda: rng.uniform(0, 1, (10**6, 3))}[name]()
+        p = rng.uniform(0, 1, (10**6, 3)) if name == "tank" else box_band(name, h, n, rng)
         return h, sc, sphprep.bake_tables(h, "poly6", scene=sc), p
     if name == "plate":  # the general path: both faces of a plate of thickness h/3 within h
         h = 0.05

@@ -59,9 +59,9 @@ def box_section(quick, threads):
     rng = np.random.default_rng(0)
     n = 50_000 if quick else 400_000
     bands = {
-        "within h of one wall": lambda: np.c_[rng.uniform(2 * h, 1 - 2 * h, (n, 2)), rng.uniform(0, h, n)],
-        "within h of an edge": lambda: np.c_[rng.uniform(2 * h, 1 - 2 * h, n), rng.uniform(0, h, (n, 2))],
-        "within h of a corner": lambda: rng.uniform(0, h, (n, 3)),
+        "within h of one wall": lambda: box_band("wall", h, n, rng),
+        "within h of an edge": lambda: box_band("edge", h, n, rng),
+        "within h of a corner": lambda: box_band("corner", h, n, rng),
         "uniform tank (10^6)": lambda: rng.uniform(0, 1, (10**5 if quick else 10**6, 3)),
     }
     for name, make in bands.items():
@@ -74,6 +74,16 @@ def box_section(quick, threads):
         ns = t / len(p) * 1e9
         report("box", name, sphprep_ns=ns, Mparticles_per_s=len(p) / t / 1e6, reference_ns=tr * 1e9,
                ratio=tr * 1e9 / ns, max_error=err, table_share=shares["table"], exact_share=shares["exact"])
+
+
+def box_band(kind, h, n, rng):
+    """n particles of the unit box within h of one wall, of an edge or of a corner (``kind``:
+    wall, edge, corner), away from the other features by h."""
+    if kind == "wall":
+        return np.c_[rng.uniform(2 * h, 1 - 2 * h, (n, 2)), rng.uniform(0, h, n)]
+    if kind == "edge":
+        return np.c_[rng.uniform(2 * h, 1 - 2 * h, n), rng.uniform(0, h, (n, 2))]
+    return rng.uniform(0, h, (n, 3))
 
 
 def band_points(mesh, h, n, seed=0):

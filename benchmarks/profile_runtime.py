@@ -37,7 +37,7 @@ import trimesh  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sphprep  # noqa: E402
-from bench_runtime import SHARED, band_points  # noqa: E402
+from bench_runtime import SHARED, band_points, box_band  # noqa: E402
 from sphprep.prep.scene import prepare_mesh  # noqa: E402
 from sphprep.runtime import evaluate  # noqa: E402
 from sphprep.runtime.boundary import Boundary  # noqa: E402
@@ -48,8 +48,7 @@ def case(name: str, mult: float):
         h = 0.05
         sc = prepare_mesh(trimesh.creation.box(bounds=[[0, 0, 0], [1, 1, 1]]), fluid="inside", h=h)
         rng = np.random.default_rng(0)
-        p = rng.uniform(0, h, (20000, 3)) if name == "corner" else \
-            np.c_[rng.uniform(2 * h, 1 - 2 * h, 20000), rng.uniform(0, h, (20000, 2))]
+        p = box_band("corner" if name == "corner" else "edge", h, 20000, rng)
         return Boundary(sc, sphprep.bake_tables(h, "poly6", scene=sc), threads=1), p
     path = SHARED / {"bunny": "bunny.off", "spot": "spot.ply"}[name]
     if not path.exists():
