@@ -6,6 +6,7 @@ tests check against the exact reference, and the reference itself.
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 import trimesh
@@ -49,12 +50,19 @@ def _without_clean_cells(b: Boundary) -> Boundary:
     return general
 
 
+@numba.njit
+def _cell_and_rank(lo, inv_cell, shape, state, index, x0, x1, x2):
+    # cell_of and near_rank are inlined pieces, callable from compiled code only
+    c = cell_of(lo, inv_cell, shape, x0, x1, x2)
+    return c, (near_rank(index, c) if c >= 0 and state[c] < 0 else -1)
+
+
 def _cell_kinds(m, pts):
     kinds = np.full(len(pts), NOT_CLEAN)
     for n, x in enumerate(pts):
-        c = cell_of(m.grid_lo, 1.0 / m.grid_cell, m.grid_shape, *x)
-        if c >= 0 and m.grid_state[c] < 0:
-            kinds[n] = m.cell_clean[near_rank(m.cell_index, c)] & 3
+        c, rank = _cell_and_rank(m.grid_lo, 1.0 / m.grid_cell, m.grid_shape, m.grid_state, m.cell_index, *x)
+        if rank >= 0:
+            kinds[n] = m.cell_clean[rank] & 3
     return kinds
 
 

@@ -457,8 +457,9 @@ def test_near_cell_lists_give_the_bvh_answer(name):
     assert len(m.cell_slots) > 0
     # the packed rank index counts the near cells before each near cell
     from sphprep.runtime.farfield import near_rank
+    ranks = numba.njit(lambda index, cells: [near_rank(index, c) for c in cells])  # compiled callers only
     near = np.flatnonzero(m.grid_state < 0)
-    assert [near_rank(m.cell_index, int(c)) for c in near] == list(range(len(near)))
+    assert list(ranks(m.cell_index, near)) == list(range(len(near)))
     state = with_lists.__getstate__()
     # clean cells (tests/test_clean_cells.py) need the lists: off on both sides
     state["model"] = state["model"]._replace(cell_clean=np.zeros(0, np.int32))

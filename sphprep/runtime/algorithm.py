@@ -338,10 +338,10 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 code = cell_clean[rank] if cell_clean.shape[0] > 0 else 0
                 if code != 0:
                     # one plane, wedge or cone within h of the whole cell: answered from it alone.
-                    # The wedge and the cone are inlined by numba: a call pushes each of their ~20
+                    # The wedge and the cone are always inlined: a call pushes each of their ~20
                     # arrays as 7-11 words (inlined, the edge band ran 0.87 and the corner band 0.78
-                    # of the time, for about 2 s more cold compile); the plane's call (6 arrays)
-                    # costs little: inlining it gained nothing
+                    # of the time); the plane's call (6 arrays) costs little: inlining it gained
+                    # nothing
                     kind = code & 3
                     s = code >> 3
                     if kind == PLANE:

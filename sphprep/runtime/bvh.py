@@ -53,7 +53,7 @@ from numba import prange
 
 from ..errors import SphprepError
 from .distance import closest_on_triangle9
-from .jit import inner
+from .jit import inlined, inner
 
 STACK = 64
 
@@ -318,7 +318,7 @@ def nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi, ord
 # ---------------------------------------------------------------------------------------------
 # solid indicator
 # ---------------------------------------------------------------------------------------------
-@numba.njit(cache=True, inline="always")
+@inlined
 def _inside9(x0, x1, x2, face, region, k, qx, qy, qz, face_normal, edge_pn, vertex_pn, F):
     if face < 0:
         return False

@@ -159,7 +159,7 @@ def clean_cells(lo, cell, shape, state, start, slots, bvh_order, V, F, face_face
                           vertex_offsets, vertex_facets, vertex_edges, vertex_kind, h)
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")  # one call site
+@inlined  # one call site
 def _cone_side(vertex_offsets, vertex_position, vertex_rays, vertex_facets, vertex_sector_angle, facet_normal, s,
                x0, x1, x2, c_d, c_sec, c_ray):
     """Solid side of x from vertex s's cone alone: the pseudo-normal of its nearest feature (a

@@ -26,7 +26,7 @@ import math
 
 import numba
 
-from .jit import inner
+from .jit import inlined, inner
 
 TWO_PI = 2.0 * math.pi
 
@@ -212,7 +212,7 @@ __all__ = ["closest_on_triangle", "closest_on_triangle9", "segment_distance2", "
            "sector_distance2"]
 
 
-@numba.njit(cache=True, _nrt=False, inline="always")  # one call site, in a loop
+@inlined  # one call site, in a loop
 def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
     """Squared distance to the infinite sector at apex a swept from ray r0 to r1 about nrm
     (counter-clockwise; ``reflex``: the sweep exceeds pi). Sign tests, no atan2."""

@@ -36,7 +36,7 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t, a degree-6 polynomial (12-point rule) plus the
   Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball`);
 - atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
-- the per-triangle pieces are inlined by numba (``jit.inlined``), so that a triangle is one body.
+- the per-triangle pieces are always inlined (``jit.inlined``), so that a triangle is one body.
 
 Kernels by integer id: 0 = poly6, 1 = cubic, 2 = wendland (DESIGN §1; h = support radius).
 

@@ -18,6 +18,7 @@ import math
 import numba
 import numpy as np
 
+from .jit import inlined
 from .bvh import STACK, _inside9, ball_items, nearest_face
 
 #: upper bound on the number of grid cells (a byte of state each, plus the near-cell index)
@@ -182,7 +183,7 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
     return index, start, slots
 
 
-@numba.njit(cache=True, inline="always")
+@inlined
 def near_rank(index, cell):
     """Rank of near cell ``cell`` among the near cells (its list is start[rank]:start[rank + 1])."""
     word = index[cell >> 5]
@@ -208,7 +209,7 @@ def far_field(bvh, V, F, face_normal, edge_pn, vertex_pn, h: float):
     return lo, float(cell), shape, state, index, start, slots
 
 
-@numba.njit(cache=True, inline="always")
+@inlined
 def cell_of(grid_lo, inv_cell, grid_shape, x0, x1, x2):
     """Index of the point's grid cell, -1 outside the grid; ``inv_cell`` is 1 / the cell size (a
     multiplication, not three divisions per particle: the uniform tank, three quarters far, ran

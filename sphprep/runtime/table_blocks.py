@@ -14,7 +14,7 @@ import numba
 import numpy as np
 
 from .splines import bspline2, bspline3, hermite
-from .jit import inner
+from .jit import inlined, inner
 
 #: the octant {sign(p_k) = s_k} for o = 4 (s_0 < 0) + 2 (s_1 < 0) + (s_2 < 0)
 OCTANT_SIGNS = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o in range(8)], dtype=np.float64)
@@ -70,7 +70,7 @@ def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge
     return v, g1, g2
 
 
-@numba.njit(cache=True, inline="always")
+@inlined
 def _local(vertex_rotation, vertex_position, inv_h, s, x0, x1, x2):
     """x in vertex s's local frame, in units of h: rotation (x - apex) / h."""
     rot = vertex_rotation[s]
@@ -151,6 +151,6 @@ def cone_covers(vertex_rotation, vertex_position, vertex_kind, vertex_shape, sha
 
 # The clean cells' hot path inlines the edge and cone blocks: numba passes every array argument as
 # 7-11 words, and pushing the ~15 arrays of a call costs more than half a lookup (1 thread, box
-# edge and corner bands: 14 % and 15 %). The general path calls them, which compiles faster.
-edge_inlined = numba.njit(_nrt=False, inline="always")(edge.py_func)
-cone_inlined = numba.njit(_nrt=False, inline="always")(cone.py_func)
+# edge and corner bands: 14 % and 15 %). The general path calls them: one copy of each for LLVM.
+edge_inlined = inlined(edge.py_func)
+cone_inlined = inlined(cone.py_func)
