@@ -8,7 +8,7 @@ The set-up and the compile (about 30 s) are recorded too: give SECONDS well abov
 
 perf cannot name code that numba compiled at run time. This script writes ``/tmp/perf-PID.map``
 (the format perf reads for JIT code: start, size, name per line) with the address of every
-function in the code library of ``gamma_into`` and of the libraries linked into it, after the
+function in the code library of ``evaluate_block`` and of the libraries linked into it, after the
 first call has compiled them, so that ``perf report`` shows ``_core``, ``_sum``, ``evaluate_block``
 and so on. A function that LLVM inlined into its caller has no address of its own: its time is
 its caller's. Sizes are the distance to the next function (the map cannot know more).
@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sphprep  # noqa: E402
 from bench_runtime import SHARED, band_points, box_band  # noqa: E402
 from sphprep.prep.scene import prepare_mesh  # noqa: E402
-from sphprep.runtime import evaluate  # noqa: E402
+from sphprep.runtime import algorithm  # noqa: E402
 from sphprep.runtime.boundary import Boundary  # noqa: E402
 
 
@@ -80,9 +80,9 @@ def _qualified_name(mangled: str) -> str:
 
 
 def write_perf_map() -> int:
-    """Write /tmp/perf-PID.map for every compiled function reachable from gamma_into; their count."""
+    """Write /tmp/perf-PID.map for every compiled function reachable from evaluate_block; their count."""
     symbols = set()
-    for cres in evaluate.gamma_into.overloads.values():
+    for cres in algorithm.evaluate_block.overloads.values():
         library = cres.library
         for fn in library._final_module.functions:  # the linked module: callees included
             if fn.is_declaration:

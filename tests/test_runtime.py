@@ -468,3 +468,26 @@ def test_boundary_takes_file_paths(tmp_path):
     tpath = tables.save(tmp_path / "t.h5")
     x = np.random.default_rng(17).uniform(0, 1, (200, 3))
     assert np.array_equal(Boundary(path, tpath).gamma(x), boundary_for(sc, tables).gamma(x))
+
+
+def test_particles_with_more_triangles_than_the_scratch_holds_grow_it():
+    """A fine sphere (20,480 faces) at h = 0.5 r: a particle near it has about 1,300 triangles
+    within h, more than the 256 the scratch arrays start with, so every path regrows them (Python's
+    doubling on 1 and 2 threads, gamma_into's exact count) and resumes. Against the reference."""
+    sc = scene_of(meshgen.icosphere(5, 1.0), "outside", h=0.5)
+    b = boundary_for(sc)
+    rng = np.random.default_rng(23)
+    d = rng.normal(size=(60, 3))
+    pts = d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(0.85, 1.15, (60, 1))
+    ref = reference.Reference(sc.vertices, sc.faces, 0.5)
+    want, want_g = ref.evaluate(pts)
+    assert np.all((want > 0) & (want < 1))
+    # the count that forces the growth, from the triangles' distances (independent of the runtime)
+    t = sc.vertices[sc.faces]
+    assert (np.linalg.norm(t.mean(axis=1)[None] - pts[:, None], axis=2) < 0.45).sum(axis=1).min() > 256
+    for threads in (1, 2):
+        sc_b = boundary_for(sc, threads=threads)
+        r = sc_b.evaluate(pts, gradient=True)
+        assert np.abs(r.gamma - want).max() < 1e-12 and np.abs(r.gradient - want_g).max() * 0.5 < 1e-12
+    gamma, grad, _ = _solver_loop(tuple(b.model), pts, np.eye(3), np.zeros(3))
+    assert np.abs(gamma - want).max() < 1e-12 and np.abs(grad - want_g).max() * 0.5 < 1e-12

@@ -286,7 +286,7 @@ def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi
     return cnt
 
 
-@inner
+@numba.njit(cache=True, nogil=True, _nrt=False)
 def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
                    vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
                    tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
@@ -300,15 +300,19 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                    edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, cell_index, cell_start, cell_slots,
                    cell_clean, tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
                    c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
-                   points, rotation, translation, start, stop, out_gamma, out_grad, out_path, out_planes,
-                   out_edges, out_vertices, out_inside):
-    """Particles start..stop-1 of ``points`` (world frame; world = rotation @ body + translation):
+                   points, rotation, translation, start, stop, chunk, stride, resume, out_gamma, out_grad,
+                   out_path, out_planes, out_edges, out_vertices, out_inside):
+    """The particles of ``points`` (world frame; world = rotation @ body + translation) in the
+    chunks of ``chunk`` that begin at start, start + stride, ... (below stop), from ``resume`` on:
     gamma (clamped to [0, 1]) into ``out_gamma``, d gamma/dx into ``out_grad`` if it is (N,3) (not
     (0,3)), and the diagnostics if ``out_path`` is (N,). The model's and the work's arrays are plain
     arguments and reference counting is off (``_nrt=False``), so nothing is unpacked, counted or
     allocated per particle. Returns -1 when done, or the index of the first particle whose
-    triangles did not fit in ``tri`` (``n_planes[0]`` of the caller's retry then needs
-    :func:`needed_triangles`), so that the caller grows the work arrays and resumes there.
+    triangles did not fit in ``tri``, so that the caller grows the work arrays and resumes there.
+
+    Python calls it directly (:func:`~sphprep.runtime.evaluate.evaluate_into`, one call per
+    thread, nogil): a compiled caller in between would optimise and generate its whole call tree
+    once more (3 s of a cold first call, measured).
     """
     n_pts = points.shape[0]
     want_grad = out_grad.shape[0] == n_pts
@@ -317,369 +321,359 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
     TT = translation
     inv_h = 1.0 / h
     inv_cell = 1.0 / grid_cell
-    for ip in range(start, stop):
-        # body frame: R^T (x - t)
-        y0 = points[ip, 0] - TT[0]
-        y1 = points[ip, 1] - TT[1]
-        y2 = points[ip, 2] - TT[2]
-        x0 = RR[0, 0] * y0 + RR[1, 0] * y1 + RR[2, 0] * y2
-        x1 = RR[0, 1] * y0 + RR[1, 1] * y1 + RR[2, 1] * y2
-        x2 = RR[0, 2] * y0 + RR[1, 2] * y1 + RR[2, 2] * y2
-        while True:  # one pass; each outcome sets the r_* results and breaks
-            cell = cell_of(grid_lo, inv_cell, grid_shape, x0, x1, x2)
-            st = outside if cell < 0 else grid_state[cell]
-            if st >= 0:  # a far cell: no surface within h of any of its points
-                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = float(st), 0.0, 0.0, 0.0, FAR, 0, 0, 0, st == 1
-                break
-
-            h2 = h * h
-            if cell_index.shape[0] > 0:
-                rank = near_rank(cell_index, cell)
-                code = cell_clean[rank] if cell_clean.shape[0] > 0 else 0
-                if code != 0:
-                    # one plane, wedge or cone within h of the whole cell: answered from it alone.
-                    # The wedge and the cone are always inlined: a call pushes each of their ~20
-                    # arrays as 7-11 words (inlined, the edge band ran 0.87 and the corner band 0.78
-                    # of the time); the plane's call (6 arrays) costs little: inlining it gained
-                    # nothing
-                    kind = code & 3
-                    s = code >> 3
-                    if kind == PLANE:
-                        ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_plane(
-                            facet_normal, facet_offset, plane_values, plane_tangents, plane_lo, plane_inv_step, h,
-                            inv_h, s, x0, x1, x2)
-                    elif kind == WEDGE:
-                        ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_wedge(
-                            facet_normal, facet_offset, edge_facets, edge_points, edge_convex, edge_beta,
-                            edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo,
-                            edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
-                            plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2)
-                    else:
-                        ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_cone(
-                            vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle,
-                            vertex_sector_reflex, vertex_kind, vertex_rotation, vertex_octants,
-                            facet_normal, octant, octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes,
-                            shape_lo, shape_inv_step, h, inv_h, s, x0, x1, x2, c_d, c_sec, c_ray, want_diag,
-                            (code & SEES_ALL) != 0)
-                    if ok:
-                        r_p = TABLE if active else FAR
-                        break
-                    if active:
-                        # a cone cell beyond v's table (a shape table's cube): there C_v = 0, gamma' is v's core
-                        core, c0, c1, c2, some, ambiguous = cone_core(
-                            vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays,
-                            vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos,
-                            edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo,
-                            slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0,
-                            x1, x2, r_ins, c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, np.int64(0), fac_s1, fac_ds1,
-                            edg, np.int64(0), edg_s2, edg_gv, np.bool_(True))
-                        if not ambiguous:
-                            if r_ins:
-                                core, c0, c1, c2 = 1.0 - core, -c0, -c1, -c2
-                            r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv = core, c0, c1, c2, TABLE, r_nf, r_ne, 0
-                            break
-                # the near cell's list holds every triangle whose box can come within h of its points:
-                # the same box test as the BVH query, over a short contiguous list, without branches
-                # (half the entries would mispredict) and with unsigned indices (no wraparound code)
-                n_cand = 0
-                last = tri.shape[0] - 1
-                for q in range(cell_start[rank], cell_start[rank + 1]):
-                    sl = np.uint64(cell_slots[q])
-                    tri[min(n_cand, last)] = sl  # a slot is its triangle id (model.py)
-                    n_cand += _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2
-            else:
-                n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
-                                    tri_item_hi, tri_order, x0, x1, x2, h, tri, stack)
-            if n_cand >= tri.shape[0]:  # full (the branch-free writes may have overwritten the last)
-                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, GROW, n_cand, 0, 0, False
-                break
-            # counters start as np.int64, not a literal 0 (and flags as np.bool_): numba would compile
-            # the callees they reach (solid_fraction9, cone_core) once more for each literal type
-            n_kept = np.int64(0)
-            best = np.inf
-            bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
-            V = vertices
-            at_h = False
-            # vertices whose residual reaches x; one without a table sends x to the exact path
-            nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
-                                   vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1, x2,
-                                   vsel, stack)
-            skip_closest = False
-            if nv < 0:
-                # the exact path over the box test's candidates, without their closest points (every
-                # particle of a curved mesh comes here): the sum's sign gives the side, and a triangle
-                # beyond h adds exactly 0. Near the surface itself, or with a sum too close to 0 for its
-                # sign to be sure, the particle goes the general way below. No plane test first: on
-                # curved meshes it rules out 2 to 4 % of the candidates, for a dependent load each
-                R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h,
-                                                             kernel_id)
-                if best_u >= 1.0:  # no triangle within h: "none kept" below
-                    skip_closest = True
-                elif best_u >= tau2 and abs(R) > SUM_CLEAR:
-                    ins = R < 0.0
-                    r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
-                        (1.0 if ins else 0.0) + R, g0, g1, g2, EXACT, 0, 0, 0, ins)
+    for first in range(start, stop, stride):
+        for ip in range(max(first, resume), min(first + chunk, stop)):
+            # body frame: R^T (x - t)
+            y0 = points[ip, 0] - TT[0]
+            y1 = points[ip, 1] - TT[1]
+            y2 = points[ip, 2] - TT[2]
+            x0 = RR[0, 0] * y0 + RR[1, 0] * y1 + RR[2, 0] * y2
+            x1 = RR[0, 1] * y0 + RR[1, 1] * y1 + RR[2, 1] * y2
+            x2 = RR[0, 2] * y0 + RR[1, 2] * y1 + RR[2, 2] * y2
+            while True:  # one pass; each outcome sets the r_* results and breaks
+                cell = cell_of(grid_lo, inv_cell, grid_shape, x0, x1, x2)
+                st = outside if cell < 0 else grid_state[cell]
+                if st >= 0:  # a far cell: no surface within h of any of its points
+                    r_v, r_g0, r_g1, r_g2 = float(st), 0.0, 0.0, 0.0
+                    r_p, r_nf, r_ne, r_nv, r_ins = FAR, 0, 0, 0, st == 1
                     break
-            for i in range(n_cand if not skip_closest else 0):
-                t = tri[i]
-                f = faces[t]
-                # the plane first: a triangle whose plane is clearly beyond h is skipped without the
-                # closest-point test, which branches on every Voronoi region
-                if not _plane_within(V, faces, face_normal, t, x0, x1, x2, h2):
-                    continue
-                d2, region, k, qx, qy, qz = closest_on_triangle9(
-                    x0, x1, x2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1], V[f[1], 2],
-                    V[f[2], 0], V[f[2], 1], V[f[2], 2])
-                if abs(d2 - h2) <= AT_H * h2:
-                    at_h = True
-                if d2 < h2:
-                    kept[n_kept] = t
-                    kept_d2[n_kept] = d2
-                    n_kept += 1
-                    if d2 < best:
-                        best = d2
-                        bf, br, bk, bqx, bqy, bqz = t, region, k, qx, qy, qz
-            centre_known = st == NEAR_FLUID or st == NEAR_SOLID
-            if n_kept == 0 and not centre_known:
-                # no surface within h, in a cell too coarse to know its centre's side: the side of the
-                # nearest triangle. The cell is a near cell of the far-field grid, so a triangle lies
-                # within h + a cell diagonal: search that ball first
-                bound = h + 1.75 * grid_cell
-                bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
-                                                               tri_node_count, tri_item_lo, tri_item_hi, tri_order,
-                                                               vertices, faces, x0, x1, x2, bound * bound, stack,
-                                                               stack_d2)
-                if bf < 0:
-                    bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
-                                                                   tri_node_count, tri_item_lo, tri_item_hi,
-                                                                   tri_order, vertices, faces, x0, x1, x2, np.inf,
-                                                                   stack, stack_d2)
-            if n_kept == 0 and centre_known:
-                # no surface within h, and the cell's centre lies within h of x: the centre's side
-                inside = st == NEAR_SOLID
-            else:
-                inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
-                                  vertex_pseudonormal, faces)
-            if n_kept == 0:
-                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
-                        1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
-                break
 
-            exact = False
-            nf = np.int64(0)
-            if nv < 0:
-                exact = True
-                nv = 0
-            # active facets, each with its nearest triangle distance
-            cap = fac.shape[0]
-            for i in range(n_kept if not exact else 0):
-                p = face_facet[kept[i]]
-                d2 = kept_d2[i]
-                found = _index_of(fac, nf, p)
-                if found >= 0:
-                    if d2 < fac_dist[found]:
-                        fac_dist[found] = d2
-                    continue
-                if nf == cap or facet_exact[p]:
-                    exact = True
-                    break
-                fac[nf] = p
-                fac_dist[nf] = d2
-                nrm = facet_normal[p]
-                fac_d[nf] = x0 * nrm[0] + x1 * nrm[1] + x2 * nrm[2] - facet_offset[p]
-                weight[nf] = 1.0
-                label[nf] = nf
-                nf += 1
-
-            # active shared edges: both facets active, segment within h
-            ne = np.int64(0)
-            if not exact:
-                ecap = edg.shape[0]
-                for a in range(nf):
-                    p = fac[a]
-                    for q in range(facet_edge_offsets[p], facet_edge_offsets[p + 1]):
-                        e = facet_edges[q]
-                        if edge_facets[e, 0] != p:
-                            continue  # each edge once, from its first facet
-                        other = edge_facets[e, 1]
-                        b = _index_of(fac, nf, other)
-                        if b < 0:
-                            continue
-                        p0 = edge_points[e, 0]
-                        p1 = edge_points[e, 1]
-                        ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
-                        L2 = ux * ux + uy * uy + uz * uz
-                        tt = ((x0 - p0[0]) * ux + (x1 - p0[1]) * uy + (x2 - p0[2]) * uz) / L2 if L2 > 0 else 0.0
-                        tt = min(max(tt, 0.0), 1.0)
-                        dx, dy, dz = x0 - p0[0] - tt * ux, x1 - p0[1] - tt * uy, x2 - p0[2] - tt * uz
-                        de2 = dx * dx + dy * dy + dz * dz
-                        if abs(de2 - h2) <= AT_H * h2:
-                            at_h = True
-                        if de2 >= h2:
-                            continue
-                        if ne == ecap:
-                            exact = True
+                h2 = h * h
+                if cell_index.shape[0] > 0:
+                    rank = near_rank(cell_index, cell)
+                    code = cell_clean[rank] if cell_clean.shape[0] > 0 else 0
+                    if code != 0:
+                        # one plane, wedge or cone within h of the whole cell: answered from it alone.
+                        # The wedge and the cone are always inlined: a call pushes each of their ~20
+                        # arrays as 7-11 words (inlined, the edge band ran 0.87 and the corner band 0.78
+                        # of the time); the plane's call (6 arrays) costs little: inlining it gained
+                        # nothing
+                        kind = code & 3
+                        s = code >> 3
+                        if kind == PLANE:
+                            ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_plane(
+                                facet_normal, facet_offset, plane_values, plane_tangents, plane_lo, plane_inv_step, h,
+                                inv_h, s, x0, x1, x2)
+                        elif kind == WEDGE:
+                            ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_wedge(
+                                facet_normal, facet_offset, edge_facets, edge_points, edge_convex, edge_beta,
+                                edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo,
+                                edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
+                                plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2)
+                        else:
+                            ok, active, r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = clean_cone(
+                                vertex_position, vertex_offsets, vertex_facets, vertex_rays, vertex_sector_angle,
+                                vertex_sector_reflex, vertex_kind, vertex_rotation, vertex_octants,
+                                facet_normal, octant, octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes,
+                                shape_lo, shape_inv_step, h, inv_h, s, x0, x1, x2, c_d, c_sec, c_ray, want_diag,
+                                (code & SEES_ALL) != 0)
+                        if ok:
+                            r_p = TABLE if active else FAR
                             break
-                        edg[ne] = e
-                        edg_a[ne] = a
-                        edg_b[ne] = b
-                        ne += 1
-                        ra = _root(label, a)
-                        rb = _root(label, b)
-                        if ra != rb:
-                            label[max(ra, rb)] = min(ra, rb)
-                    if exact:
-                        break
-            if not exact:
-                roots = 0
-                for a in range(nf):
-                    if _root(label, a) == a:
-                        roots += 1
-                sf0 = -1.0 if inside else 1.0
-                if roots > 1:
-                    # several sheets within h: exact on the tables only while x sees none of them from
-                    # behind (then their back half-spaces are disjoint in the ball); thin walls, plate
-                    # rims and gaps seen from behind take the exact path
-                    for a in range(nf):
-                        if sf0 * fac_d[a] < 0.0:
-                            exact = True
-                            break
-                else:
-                    # one sheet that folds back within h (a plate corner): a facet seen from behind that
-                    # is not joined to the nearest facet by an active edge
-                    a_near = 0
-                    for a in range(1, nf):
-                        if fac_dist[a] < fac_dist[a_near]:
-                            a_near = a
-                    for a in range(nf):
-                        if a == a_near or sf0 * fac_d[a] >= 0.0:
-                            continue
-                        joined = False
-                        for j in range(ne):
-                            if (edg_a[j] == a and edg_b[j] == a_near) or (edg_b[j] == a and edg_a[j] == a_near):
-                                joined = True
+                        if active:
+                            # a cone cell beyond v's table (a shape table's cube): there C_v = 0, gamma' is v's core
+                            core, c0, c1, c2, some, ambiguous = cone_core(
+                                vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays,
+                                vertex_sector_reflex, vertex_edges, edge_convex, edge_beta, edge_inv_2sin,
+                                edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step,
+                                edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo,
+                                plane_inv_step, h, inv_h, s, x0, x1, x2, r_ins, c_d, c_sec, c_ray, c_w, c_lab, c_link,
+                                fac, np.int64(0), fac_s1, fac_ds1, edg, np.int64(0), edg_s2, edg_gv, np.bool_(True))
+                            if not ambiguous:
+                                if r_ins:
+                                    core, c0, c1, c2 = 1.0 - core, -c0, -c1, -c2
+                                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv = core, c0, c1, c2, TABLE, r_nf, r_ne, 0
                                 break
-                        if not joined:
-                            exact = True
-                            break
+                    # the near cell's list holds every triangle whose box can come within h of its points:
+                    # the same box test as the BVH query, over a short contiguous list, without branches
+                    # (half the entries would mispredict) and with unsigned indices (no wraparound code)
+                    n_cand = 0
+                    last = tri.shape[0] - 1
+                    for q in range(cell_start[rank], cell_start[rank + 1]):
+                        sl = np.uint64(cell_slots[q])
+                        tri[min(n_cand, last)] = sl  # a slot is its triangle id (model.py)
+                        n_cand += _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2
+                else:
+                    n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
+                                        tri_item_hi, tri_order, x0, x1, x2, h, tri, stack)
+                if n_cand >= tri.shape[0]:  # full (the branch-free writes may have overwritten the last)
+                    r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, GROW, n_cand, 0, 0, False
+                    break
+                # counters start as np.int64, not a literal 0 (and flags as np.bool_): numba would compile
+                # the callees they reach (solid_fraction9, cone_core) once more for each literal type
+                n_kept = np.int64(0)
+                best = np.inf
+                bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
+                V = vertices
+                at_h = False
+                # vertices whose residual reaches x; one without a table sends x to the exact path
+                nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
+                                       vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1, x2,
+                                       vsel, stack)
+                skip_closest = False
+                if nv < 0:
+                    # the exact path over the box test's candidates, without their closest points (every
+                    # particle of a curved mesh comes here): the sum's sign gives the side, and a triangle
+                    # beyond h adds exactly 0. Near the surface itself, or with a sum too close to 0 for its
+                    # sign to be sure, the particle goes the general way below. No plane test first: on
+                    # curved meshes it rules out 2 to 4 % of the candidates, for a dependent load each
+                    R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h,
+                                                                 kernel_id)
+                    if best_u >= 1.0:  # no triangle within h: "none kept" below
+                        skip_closest = True
+                    elif best_u >= tau2 and abs(R) > SUM_CLEAR:
+                        ins = R < 0.0
+                        r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
+                            (1.0 if ins else 0.0) + R, g0, g1, g2, EXACT, 0, 0, 0, ins)
+                        break
+                for i in range(n_cand if not skip_closest else 0):
+                    t = tri[i]
+                    f = faces[t]
+                    # the plane first: a triangle whose plane is clearly beyond h is skipped without the
+                    # closest-point test, which branches on every Voronoi region
+                    if not _plane_within(V, faces, face_normal, t, x0, x1, x2, h2):
+                        continue
+                    d2, region, k, qx, qy, qz = closest_on_triangle9(
+                        x0, x1, x2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1], V[f[1], 2],
+                        V[f[2], 0], V[f[2], 1], V[f[2], 2])
+                    if abs(d2 - h2) <= AT_H * h2:
+                        at_h = True
+                    if d2 < h2:
+                        kept[n_kept] = t
+                        kept_d2[n_kept] = d2
+                        n_kept += 1
+                        if d2 < best:
+                            best = d2
+                            bf, br, bk, bqx, bqy, bqz = t, region, k, qx, qy, qz
+                centre_known = st == NEAR_FLUID or st == NEAR_SOLID
+                if n_kept == 0 and not centre_known:
+                    # no surface within h, in a cell too coarse to know its centre's side: the side of the
+                    # nearest triangle. The cell is a near cell of the far-field grid, so a triangle lies
+                    # within h + a cell diagonal: search that ball first
+                    bound = h + 1.75 * grid_cell
+                    bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
+                                                                   tri_node_count, tri_item_lo, tri_item_hi, tri_order,
+                                                                   vertices, faces, x0, x1, x2, bound * bound, stack,
+                                                                   stack_d2)
+                    if bf < 0:
+                        bf, best, br, bk, bqx, bqy, bqz = nearest_face(tri_node_lo, tri_node_hi, tri_node_first,
+                                                                       tri_node_count, tri_item_lo, tri_item_hi,
+                                                                       tri_order, vertices, faces, x0, x1, x2, np.inf,
+                                                                       stack, stack_d2)
+                if n_kept == 0 and centre_known:
+                    # no surface within h, and the cell's centre lies within h of x: the centre's side
+                    inside = st == NEAR_SOLID
+                else:
+                    inside = _inside9(x0, x1, x2, bf, br, bk, bqx, bqy, bqz, face_normal, edge_pseudonormal,
+                                      vertex_pseudonormal, faces)
+                if n_kept == 0:
+                    r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = (
+                            1.0 if inside else 0.0), 0.0, 0.0, 0.0, FAR, 0, 0, 0, inside
+                    break
 
-            if not exact and exact_cost > 0.0:
-                # per-triangle integration beats many vertex terms (curved meshes with scene tables);
-                # costs in units of ~10 ns, measured: a plane lookup 2, an edge 4, a vertex term
-                # 10 + 8 per sector, a triangle of the exact path exact_cost (~30)
-                cost = 2.0 * nf + 4.0 * ne
+                exact = False
+                nf = np.int64(0)
+                if nv < 0:
+                    exact = True
+                    nv = 0
+                # active facets, each with its nearest triangle distance
+                cap = fac.shape[0]
+                for i in range(n_kept if not exact else 0):
+                    p = face_facet[kept[i]]
+                    d2 = kept_d2[i]
+                    found = _index_of(fac, nf, p)
+                    if found >= 0:
+                        if d2 < fac_dist[found]:
+                            fac_dist[found] = d2
+                        continue
+                    if nf == cap or facet_exact[p]:
+                        exact = True
+                        break
+                    fac[nf] = p
+                    fac_dist[nf] = d2
+                    nrm = facet_normal[p]
+                    fac_d[nf] = x0 * nrm[0] + x1 * nrm[1] + x2 * nrm[2] - facet_offset[p]
+                    weight[nf] = 1.0
+                    label[nf] = nf
+                    nf += 1
+
+                # active shared edges: both facets active, segment within h
+                ne = np.int64(0)
+                if not exact:
+                    ecap = edg.shape[0]
+                    for a in range(nf):
+                        p = fac[a]
+                        for q in range(facet_edge_offsets[p], facet_edge_offsets[p + 1]):
+                            e = facet_edges[q]
+                            if edge_facets[e, 0] != p:
+                                continue  # each edge once, from its first facet
+                            other = edge_facets[e, 1]
+                            b = _index_of(fac, nf, other)
+                            if b < 0:
+                                continue
+                            p0 = edge_points[e, 0]
+                            p1 = edge_points[e, 1]
+                            ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+                            L2 = ux * ux + uy * uy + uz * uz
+                            tt = ((x0 - p0[0]) * ux + (x1 - p0[1]) * uy + (x2 - p0[2]) * uz) / L2 if L2 > 0 else 0.0
+                            tt = min(max(tt, 0.0), 1.0)
+                            dx, dy, dz = x0 - p0[0] - tt * ux, x1 - p0[1] - tt * uy, x2 - p0[2] - tt * uz
+                            de2 = dx * dx + dy * dy + dz * dz
+                            if abs(de2 - h2) <= AT_H * h2:
+                                at_h = True
+                            if de2 >= h2:
+                                continue
+                            if ne == ecap:
+                                exact = True
+                                break
+                            edg[ne] = e
+                            edg_a[ne] = a
+                            edg_b[ne] = b
+                            ne += 1
+                            ra = _root(label, a)
+                            rb = _root(label, b)
+                            if ra != rb:
+                                label[max(ra, rb)] = min(ra, rb)
+                        if exact:
+                            break
+                if not exact:
+                    roots = 0
+                    for a in range(nf):
+                        if _root(label, a) == a:
+                            roots += 1
+                    sf0 = -1.0 if inside else 1.0
+                    if roots > 1:
+                        # several sheets within h: exact on the tables only while x sees none of them from
+                        # behind (then their back half-spaces are disjoint in the ball); thin walls, plate
+                        # rims and gaps seen from behind take the exact path
+                        for a in range(nf):
+                            if sf0 * fac_d[a] < 0.0:
+                                exact = True
+                                break
+                    else:
+                        # one sheet that folds back within h (a plate corner): a facet seen from behind that
+                        # is not joined to the nearest facet by an active edge
+                        a_near = 0
+                        for a in range(1, nf):
+                            if fac_dist[a] < fac_dist[a_near]:
+                                a_near = a
+                        for a in range(nf):
+                            if a == a_near or sf0 * fac_d[a] >= 0.0:
+                                continue
+                            joined = False
+                            for j in range(ne):
+                                if (edg_a[j] == a and edg_b[j] == a_near) or (edg_b[j] == a and edg_a[j] == a_near):
+                                    joined = True
+                                    break
+                            if not joined:
+                                exact = True
+                                break
+
+                if not exact and exact_cost > 0.0:
+                    # per-triangle integration beats many vertex terms (curved meshes with scene tables);
+                    # costs in units of ~10 ns, measured: a plane lookup 2, an edge 4, a vertex term
+                    # 10 + 8 per sector, a triangle of the exact path exact_cost (~30)
+                    cost = 2.0 * nf + 4.0 * ne
+                    for i in range(nv):
+                        s = vsel[i]
+                        cost += 10.0 + 8.0 * (vertex_offsets[s + 1] - vertex_offsets[s])
+                    exact = cost > exact_cost * n_kept
+
+                if exact or at_h:
+                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
+                    r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
+                    break
+
+                # TABLE: net form from the particle's own side
+                flip = inside
+                sf = -1.0 if flip else 1.0
+                value = 0.0
+                g0 = 0.0
+                g1 = 0.0
+                g2 = 0.0
+                for j in range(ne):
+                    e = edg[j]
+                    a = edg_a[j]
+                    b = edg_b[j]
+                    convex = edge_convex[e] != flip
+                    sign = 1.0 if convex else -1.0
+                    s2, d1, d2 = edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
+                                      edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step,
+                                      plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e, sf * fac_d[a],
+                                      sf * fac_d[b])
+                    na = facet_normal[fac[a]]
+                    nb = facet_normal[fac[b]]
+                    edg_s2[j] = s2
+                    edg_gv[j, 0] = d1 * na[0] + d2 * nb[0]
+                    edg_gv[j, 1] = d1 * na[1] + d2 * nb[1]
+                    edg_gv[j, 2] = d1 * na[2] + d2 * nb[2]
+                    value += sign * s2
+                    c = sign * sf
+                    g0 += c * edg_gv[j, 0]
+                    g1 += c * edg_gv[j, 1]
+                    g2 += c * edg_gv[j, 2]
+                    if convex:
+                        weight[a] -= 1.0
+                        weight[b] -= 1.0
+                for a in range(nf):
+                    s1, ds1 = plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, sf * fac_d[a])
+                    fac_s1[a] = s1
+                    fac_ds1[a] = ds1
+                    nrm = facet_normal[fac[a]]
+                    value += weight[a] * s1
+                    c = weight[a] * ds1 * sf
+                    g0 += c * nrm[0]
+                    g1 += c * nrm[1]
+                    g2 += c * nrm[2]
+                n_res = 0
                 for i in range(nv):
                     s = vsel[i]
-                    cost += 10.0 + 8.0 * (vertex_offsets[s + 1] - vertex_offsets[s])
-                exact = cost > exact_cost * n_kept
-
-            if exact or at_h:
-                v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
-                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
-                break
-
-            # TABLE: net form from the particle's own side
-            flip = inside
-            sf = -1.0 if flip else 1.0
-            value = 0.0
-            g0 = 0.0
-            g1 = 0.0
-            g2 = 0.0
-            for j in range(ne):
-                e = edg[j]
-                a = edg_a[j]
-                b = edg_b[j]
-                convex = edge_convex[e] != flip
-                sign = 1.0 if convex else -1.0
-                s2, d1, d2 = edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
-                                  edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step,
-                                  plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e, sf * fac_d[a],
-                                  sf * fac_d[b])
-                na = facet_normal[fac[a]]
-                nb = facet_normal[fac[b]]
-                edg_s2[j] = s2
-                edg_gv[j, 0] = d1 * na[0] + d2 * nb[0]
-                edg_gv[j, 1] = d1 * na[1] + d2 * nb[1]
-                edg_gv[j, 2] = d1 * na[2] + d2 * nb[2]
-                value += sign * s2
-                c = sign * sf
-                g0 += c * edg_gv[j, 0]
-                g1 += c * edg_gv[j, 1]
-                g2 += c * edg_gv[j, 2]
-                if convex:
-                    weight[a] -= 1.0
-                    weight[b] -= 1.0
-            for a in range(nf):
-                s1, ds1 = plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, sf * fac_d[a])
-                fac_s1[a] = s1
-                fac_ds1[a] = ds1
-                nrm = facet_normal[fac[a]]
-                value += weight[a] * s1
-                c = weight[a] * ds1 * sf
-                g0 += c * nrm[0]
-                g1 += c * nrm[1]
-                g2 += c * nrm[2]
-            n_res = 0
-            for i in range(nv):
-                s = vsel[i]
-                core, c0, c1, c2, active, ambiguous = cone_core(
-                    vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
-                    vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
-                    edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
-                    plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
-                    c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv, np.bool_(False))
-                if ambiguous:
-                    at_h = True
+                    core, c0, c1, c2, active, ambiguous = cone_core(
+                        vertex_offsets, vertex_position, facet_normal, vertex_facets, vertex_rays, vertex_sector_reflex,
+                        vertex_edges, edge_convex, edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic,
+                        edge_generic_lo, edge_generic_inv_step, edge_slices, slice_lo, slice_inv_step, plane_values,
+                        plane_tangents, plane_lo, plane_inv_step, h, inv_h, s, x0, x1, x2, flip,
+                        c_d, c_sec, c_ray, c_w, c_lab, c_link, fac, nf, fac_s1, fac_ds1, edg, ne, edg_s2, edg_gv,
+                        np.bool_(False))
+                    if ambiguous:
+                        at_h = True
+                        break
+                    if not active:
+                        continue
+                    cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant,
+                                          octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes, shape_lo,
+                                          shape_inv_step, inv_h, s, x0, x1, x2)
+                    if flip:
+                        cv = 1.0 - cv
+                        v0, v1, v2 = -v0, -v1, -v2
+                    value += cv - core
+                    g0 += v0 - c0
+                    g1 += v1 - c1
+                    g2 += v2 - c2
+                    n_res += 1
+                if at_h:  # a cone feature at distance h (to rounding): integrate instead
+                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
+                    r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
                     break
-                if not active:
-                    continue
-                cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant,
-                                      octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes, shape_lo,
-                                      shape_inv_step, inv_h, s, x0, x1, x2)
                 if flip:
-                    cv = 1.0 - cv
-                    v0, v1, v2 = -v0, -v1, -v2
-                value += cv - core
-                g0 += v0 - c0
-                g1 += v1 - c1
-                g2 += v2 - c2
-                n_res += 1
-            if at_h:  # a cone feature at distance h (to rounding): integrate instead
-                v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
-                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
+                    value = 1.0 - value
+                    g0, g1, g2 = -g0, -g1, -g2
+                r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = value, g0, g1, g2, TABLE, nf, ne, n_res, inside
                 break
-            if flip:
-                value = 1.0 - value
-                g0, g1, g2 = -g0, -g1, -g2
-            r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = value, g0, g1, g2, TABLE, nf, ne, n_res, inside
-            break
 
-        if r_p == GROW:
-            return ip
-        out_gamma[ip] = min(max(1.0 - r_v, 0.0), 1.0)
-        if want_grad:
-            # grad gamma = -grad gamma', back to the world frame: R g
-            out_grad[ip, 0] = -(RR[0, 0] * r_g0 + RR[0, 1] * r_g1 + RR[0, 2] * r_g2)
-            out_grad[ip, 1] = -(RR[1, 0] * r_g0 + RR[1, 1] * r_g1 + RR[1, 2] * r_g2)
-            out_grad[ip, 2] = -(RR[2, 0] * r_g0 + RR[2, 1] * r_g1 + RR[2, 2] * r_g2)
-        if want_diag:
-            out_path[ip] = r_p
-            out_planes[ip] = r_nf
-            out_edges[ip] = r_ne
-            out_vertices[ip] = r_nv
-            out_inside[ip] = r_ins
+            if r_p == GROW:
+                return ip
+            out_gamma[ip] = min(max(1.0 - r_v, 0.0), 1.0)
+            if want_grad:
+                # grad gamma = -grad gamma', back to the world frame: R g
+                out_grad[ip, 0] = -(RR[0, 0] * r_g0 + RR[0, 1] * r_g1 + RR[0, 2] * r_g2)
+                out_grad[ip, 1] = -(RR[1, 0] * r_g0 + RR[1, 1] * r_g1 + RR[1, 2] * r_g2)
+                out_grad[ip, 2] = -(RR[2, 0] * r_g0 + RR[2, 1] * r_g1 + RR[2, 2] * r_g2)
+            if want_diag:
+                out_path[ip] = r_p
+                out_planes[ip] = r_nf
+                out_edges[ip] = r_ne
+                out_vertices[ip] = r_nv
+                out_inside[ip] = r_ins
     return -1
 
-
-@inner
-def needed_triangles(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order,
-                     h, points, rotation, translation, ip, stack):
-    """How many triangle candidates particle ``ip`` has (to size the work arrays after a GROW)."""
-    y0 = points[ip, 0] - translation[0]
-    y1 = points[ip, 1] - translation[1]
-    y2 = points[ip, 2] - translation[2]
-    x0 = rotation[0, 0] * y0 + rotation[1, 0] * y1 + rotation[2, 0] * y2
-    x1 = rotation[0, 1] * y0 + rotation[1, 1] * y1 + rotation[2, 1] * y2
-    x2 = rotation[0, 2] * y0 + rotation[1, 2] * y1 + rotation[2, 2] * y2
-    return ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo, tri_item_hi, tri_order,
-                      x0, x1, x2, h, stack[:0], stack)

@@ -2,8 +2,9 @@
 
 :func:`gamma_into` (compiled, callable from a solver's own ``@numba.njit`` code) fills
 caller-owned output arrays for a range of particles: gamma (clamped to [0, 1]), optionally its
-gradient (world frame) and the per-particle diagnostics. :func:`evaluate_into` runs it on several
-threads, one call per thread on interleaved chunks of particles; each call owns its scratch arrays.
+gradient (world frame) and the per-particle diagnostics. :func:`evaluate_into` does the same from
+Python on several threads, one evaluate_block call per thread on interleaved chunks of particles;
+each thread owns its scratch arrays.
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-from .algorithm import CAP, Work, evaluate_block, needed_triangles
+from .algorithm import CAP, Work, evaluate_block
 from .model import Model
 from .bvh import STACK
 
@@ -32,10 +33,8 @@ def _pool(workers: int) -> ThreadPoolExecutor:
             _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="sphprep")
         return _POOLS[workers]
 
-# numba indexes heterogeneous tuples by literals only: the positions used in gamma_into, checked here
-assert Model._fields[0] == "h" and Model._fields[9:16] == ("tri_node_lo", "tri_node_hi", "tri_node_first",
-    "tri_node_count", "tri_item_lo", "tri_item_hi", "tri_order") and Model._fields[27] == "vertex_offsets"
-assert Work._fields[18] == "stack"
+# numba indexes heterogeneous tuples by literals only: the positions used here, checked
+assert Model._fields[27] == "vertex_offsets" and Work._fields[0] == "tri"
 
 
 @numba.njit(cache=True)
@@ -70,17 +69,13 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
     for s in range(offsets.shape[0] - 1):
         max_valence = max(max_valence, offsets[s + 1] - offsets[s])
     w = new_work(max_valence, np.int64(256))
-    for first in range(start, stop, stride):
-        at = first
-        end = min(first + chunk, stop)
-        while at < end:
-            at = evaluate_block(*m, *w, points, rotation, translation, at, end, gamma, grad, path, n_planes,
-                                n_edges, n_vertices, inside)
-            if at < 0:
-                break
-            need = needed_triangles(m[9], m[10], m[11], m[12], m[13], m[14], m[15], m[0], points, rotation,
-                                    translation, at, w[18])
-            w = new_work(max_valence, 2 * need)
+    at = start
+    while True:
+        at = evaluate_block(*m, *w, points, rotation, translation, start, stop, chunk, stride, at, gamma, grad, path,
+                            n_planes, n_edges, n_vertices, inside)
+        if at < 0:
+            return
+        w = new_work(max_valence, 2 * w[0].shape[0])  # a particle with more triangles near it: resume there
 
 
 def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
@@ -88,26 +83,31 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     """Evaluate ``points`` (N,3) float64, world frame; world = rotation @ body + translation, on
     ``threads`` threads (default: numba's thread count).
 
-    ``m`` is ``tuple(model)`` (numba unpacks plain tuples into arguments, not NamedTuples);
-    ``grad`` is (N,3) or (0,3) (not wanted); the diagnostics arrays are (N,) or (0,).
-    Each thread runs :func:`gamma_into` once, on every ``workers``-th chunk of BLOCK particles,
-    so that expensive particles are shared out evenly; it releases the GIL (``nogil``), so they
-    run in parallel. One call per thread, not one per block: each return to Python waits for the
-    GIL, and on this 2-core machine 8 blocks per thread cost 6 to 12 % of the box bands' time
-    (measured).
-    A ``prange`` loop would do the same but compiles the whole call tree a second time for the
-    parallel context (measured: 25 s more on a cold cache).
+    ``m`` is ``tuple(model)``; ``grad`` is (N,3) or (0,3) (not wanted); the diagnostics arrays are
+    (N,) or (0,). Each thread makes one :func:`~sphprep.runtime.algorithm.evaluate_block` call on
+    every ``workers``-th chunk of BLOCK particles, so that expensive particles are shared out
+    evenly; it releases the GIL (``nogil``), so they run in parallel. One call per thread, not one
+    per block: each return to Python waits for the GIL, and on this 2-core machine 8 blocks per
+    thread cost 6 to 12 % of the box bands' time (measured). It calls evaluate_block itself, not
+    :func:`gamma_into`, which would compile the whole call tree once more (3 s of a cold first
+    call). A ``prange`` loop would do the same but compiles the whole call tree a second time for
+    the parallel context (measured: 25 s more on a cold cache).
     """
     n = points.shape[0]
     workers = max(1, min(int(threads or numba.get_num_threads()), -(-n // BLOCK)))
-    if workers == 1:
-        # every argument given, as the pool below gives them: one compiled signature, not two
-        gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside, 0, n,
-                   0, 0)
-        return
+    max_valence = max(1, int(np.diff(m[27]).max(initial=1)))
+    step = BLOCK if workers > 1 else max(n, 1)
 
     def run(k):
-        gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
-                   k * BLOCK, n, BLOCK, workers * BLOCK)
+        w = new_work(max_valence, 256)
+        at = 0
+        while at >= 0:
+            at = evaluate_block(*m, *w, points, rotation, translation, k * step, n, step, workers * step, at, gamma,
+                                grad, path, n_planes, n_edges, n_vertices, inside)
+            if at >= 0:  # as in gamma_into
+                w = new_work(max_valence, 2 * w[0].shape[0])
 
+    if workers == 1:
+        run(0)
+        return
     list(_pool(workers).map(run, range(workers)))
