@@ -9,7 +9,7 @@ The set-up and the compile (about 30 s) are recorded too: give SECONDS well abov
 perf cannot name code that numba compiled at run time. This script writes ``/tmp/perf-PID.map``
 (the format perf reads for JIT code: start, size, name per line) with the address of every
 function in the code library of ``evaluate_block`` and of the libraries linked into it, after the
-first call has compiled them, so that ``perf report`` shows ``_core``, ``_sum``, ``evaluate_block``
+first call has compiled them, so that ``perf report`` shows ``_core``, ``triangle_sum9``, ``evaluate_block``
 and so on. A function that LLVM inlined into its caller has no address of its own: its time is
 its caller's. Sizes are the distance to the next function (the map cannot know more).
 

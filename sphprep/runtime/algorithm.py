@@ -32,7 +32,7 @@ from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import closest_on_triangle9, cone_features
 from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of, near_rank
-from .exact_path import side_free_sum9, solid_fraction9
+from .exact_path import solid_fraction9, surface_tol, triangle_sum9
 from .clean_cells import PLANE, SEES_ALL, WEDGE, clean_cone, clean_plane, clean_wedge
 from .jit import inner
 
@@ -286,7 +286,7 @@ def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi
     return cnt
 
 
-@numba.njit(cache=True, nogil=True, _nrt=False)
+@numba.njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
                    vertex_pseudonormal, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
                    tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
@@ -417,8 +417,9 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     # beyond h adds exactly 0. Near the surface itself, or with a sum too close to 0 for its
                     # sign to be sure, the particle goes the general way below. No plane test first: on
                     # curved meshes it rules out 2 to 4 % of the candidates, for a dependent load each
-                    R, g0, g1, g2, best_u, tau2 = side_free_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h,
-                                                                 kernel_id)
+                    R, g0, g1, g2, best_u = triangle_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h, kernel_id,
+                                                          1.0)
+                    tau2 = surface_tol(x0, x1, x2, h) ** 2
                     if best_u >= 1.0:  # no triangle within h: "none kept" below
                         skip_closest = True
                     elif best_u >= tau2 and abs(R) > SUM_CLEAR:

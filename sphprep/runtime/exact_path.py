@@ -817,16 +817,19 @@ def triangle_term(x, a, b, c, h, kernel_id, side):
 # sums over triangles, points on the surface
 # ---------------------------------------------------------------------------------------
 @inner
-def _surface_tol(x0, x1, x2, h):
+def surface_tol(x0, x1, x2, h):
     """tau in units of h: x within tau of a triangle counts as on the surface (1e-11 h, or the
     rounding of x's own coordinates)."""
     return 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
 
 
 @inner
-def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
-    """(sum R_t, grad gamma' (3), min dist^2 / h^2) over ids[:n_ids] (or all faces with a
-    bounding-sphere rejection when use_all)."""
+def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
+    """(sum R_t, grad gamma' (3), min dist^2 / h^2) over the triangles F[ids[:n_ids]], without the
+    solid indicator: a point on a triangle's plane (to rounding) takes the side ``side``, so the
+    sum is the value at x only while min dist^2 >= tau^2 (:func:`surface_tol`: x not on the
+    surface itself). Near the surface gamma' = ind + sum lies strictly in (0, 1), so a sum clear
+    of 0 by more than its rounding gives the side: ind = 1 exactly when it is negative."""
     invh = 1.0 / h
     R = 0.0
     g0 = 0.0
@@ -836,22 +839,14 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
     # triangles wholly inside the ball (an even kernel): their solid angles' arguments multiplied
     # as complex numbers, one atan2 per 7 (octant estimates, each within pi/8, then unwrap exactly)
     even = _EVEN[kid] != 0
-    tau2 = _surface_tol(x0, x1, x2, h) ** 2
+    tau2 = surface_tol(x0, x1, x2, h) ** 2
     PR = 1.0
     PI = 0.0
     est = 0.0
     n_prod = 0
     ang = 0.0
-    n = F.shape[0] if use_all else n_ids
-    for k in range(n):
-        t = k if use_all else ids[k]
-        if use_all:
-            dx = x0 - cen[t, 0]
-            dy = x1 - cen[t, 1]
-            dz = x2 - cen[t, 2]
-            lim = h + crad[t]
-            if dx * dx + dy * dy + dz * dz >= lim * lim:
-                continue
+    for k in range(n_ids):
+        t = ids[k]
         # unsigned vertex ids: numba emits no negative-index wraparound for them
         i = np.uint64(F[t, 0])
         j = np.uint64(F[t, 1])
@@ -888,7 +883,7 @@ def _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side):
 
 
 @inner
-def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
+def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
     """Angle-weighted normal of the features nearest to x over the triangles within sqrt(tau2) h:
     each triangle's normal weighted by its angle at its own nearest point (2 pi face, pi edge,
     the corner angle at a corner). Scalar code: it allocates nothing (the runtime runs it with
@@ -897,16 +892,8 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
     N0 = 0.0
     N1 = 0.0
     N2 = 0.0
-    n = F.shape[0] if use_all else n_ids
-    for k in range(n):
-        t = k if use_all else ids[k]
-        if use_all:
-            dx = x0 - cen[t, 0]
-            dy = x1 - cen[t, 1]
-            dz = x2 - cen[t, 2]
-            lim = h + crad[t]
-            if dx * dx + dy * dy + dz * dz >= lim * lim:
-                continue
+    for k in range(n_ids):
+        t = ids[k]
         # corners relative to x, in units of h
         ux = ((V[F[t, 0], 0] - x0) * invh, (V[F[t, 1], 0] - x0) * invh, (V[F[t, 2], 0] - x0) * invh)
         uy = ((V[F[t, 0], 1] - x1) * invh, (V[F[t, 1], 1] - x1) * invh, (V[F[t, 2], 1] - x1) * invh)
@@ -972,15 +959,16 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau2):
 
 
 @inner
-def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
+def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
+    """:func:`solid_fraction` with the point as three scalars."""
     ind = 1.0 if inside else 0.0
     side = -1.0 if inside else 1.0
-    R, g0, g1, g2, best = _sum(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, side)
-    tau = _surface_tol(x0, x1, x2, h)
+    R, g0, g1, g2, best = triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side)
+    tau = surface_tol(x0, x1, x2, h)
     if best >= tau * tau:
         return ind + R, g0, g1, g2
     # on the surface (within rounding): mean of the two sides along the pseudo-normal
-    N0, N1, N2 = _pseudo_normal(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, tau * tau)
+    N0, N1, N2 = _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau * tau)
     nn = math.sqrt(N0 * N0 + N1 * N1 + N2 * N2)
     if nn > 0.0:
         clear = (5.0 * tau) ** 2
@@ -989,10 +977,10 @@ def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
         eta = 100.0 * tau
         for _ in range(9):
             s = eta * h / nn
-            Rp, gp0, gp1, gp2, bp = _sum(x0 + s * N0, x1 + s * N1, x2 + s * N2, ids, n_ids, use_all, V, F,
-                                         cen, crad, h, kid, 1.0)
-            Rm, gm0, gm1, gm2, bm = _sum(x0 - s * N0, x1 - s * N1, x2 - s * N2, ids, n_ids, use_all, V, F,
-                                         cen, crad, h, kid, -1.0)
+            Rp, gp0, gp1, gp2, bp = triangle_sum9(x0 + s * N0, x1 + s * N1, x2 + s * N2, ids, n_ids, V, F, h,
+                                                  kid, 1.0)
+            Rm, gm0, gm1, gm2, bm = triangle_sum9(x0 - s * N0, x1 - s * N1, x2 - s * N2, ids, n_ids, V, F, h,
+                                                  kid, -1.0)
             if bp > clear and bm > clear:
                 # near the surface gamma' lies strictly in (0, 1), so the sign of R is the side: an
                 # offset that crossed a second sheet (a knife thinner than the offset) stays right
@@ -1004,27 +992,6 @@ def _value(x0, x1, x2, ids, n_ids, use_all, V, F, cen, crad, h, kid, inside):
     return ind + R, g0, g1, g2
 
 
-_EMPTY2 = np.zeros((1, 3))
-_EMPTY1 = np.zeros(1)
-
-
-@inner
-def solid_fraction9(x0, x1, x2, tri_ids, n_tri, V, F, h, kernel_id, inside):
-    """:func:`solid_fraction` with the point as three scalars."""
-    return _value(x0, x1, x2, tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, inside)
-
-
-@inner
-def side_free_sum9(x0, x1, x2, tri_ids, n_tri, V, F, h, kernel_id):
-    """(sum_t R_t, grad gamma' (3), min dist^2 / h^2, tau^2) over F[tri_ids[:n_tri]] without the
-    solid indicator: a point on a triangle's plane (to rounding) takes the fluid side, so the sum is
-    the value at x only while min dist^2 >= tau^2 (x not on the surface itself). Near the surface
-    gamma' = ind + sum lies strictly in (0, 1), so a sum clear of 0 by more than its rounding gives
-    the side: ind = 1 exactly when it is negative (the caller decides what is clear)."""
-    R, g0, g1, g2, best = _sum(x0, x1, x2, tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, 1.0)
-    return R, g0, g1, g2, best, _surface_tol(x0, x1, x2, h) ** 2
-
-
 @numba.njit(cache=True, fastmath=False)
 def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
     """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x (length-3 float64) from the triangles
@@ -1032,7 +999,7 @@ def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
     h is fine) plus the indicator ind = 1 if ``inside`` (x in the solid) else 0.  Points within
     ~1e-11 h of the surface get the continuous two-sided value (``inside`` is then irrelevant).
     """
-    return _value(x[0], x[1], x[2], tri_ids, n_tri, False, V, F, _EMPTY2, _EMPTY1, h, kernel_id, inside)
+    return solid_fraction9(x[0], x[1], x[2], tri_ids, n_tri, V, F, h, kernel_id, inside)
 
 
 @numba.njit(cache=True, parallel=True)
@@ -1056,12 +1023,20 @@ def solid_fraction_batch(points, V, F, h, kernel_id, inside_flags):
         crad[t] = math.sqrt(r2) * (1.0 + 1e-12) + 1e-300
     vals = np.empty(P)
     grads = np.empty((P, 3))
-    ids = np.zeros(1, np.int64)
-    for p in prange(P):
-        v, g0, g1, g2 = _value(points[p, 0], points[p, 1], points[p, 2], ids, 0, True, V, F, cen, crad, h,
-                               kernel_id, inside_flags[p])
-        vals[p] = v
-        grads[p, 0] = g0
-        grads[p, 1] = g1
-        grads[p, 2] = g2
+    for c in prange((P + 63) // 64):  # 64 points a chunk, each chunk its own list of candidates
+        ids = np.empty(M, np.int64)
+        for p in range(64 * c, min(P, 64 * c + 64)):
+            x0, x1, x2 = points[p, 0], points[p, 1], points[p, 2]
+            n = 0
+            for t in range(M):
+                dx, dy, dz = x0 - cen[t, 0], x1 - cen[t, 1], x2 - cen[t, 2]
+                lim = h + crad[t]
+                if dx * dx + dy * dy + dz * dz < lim * lim:
+                    ids[n] = t
+                    n += 1
+            v, g0, g1, g2 = solid_fraction9(x0, x1, x2, ids, n, V, F, h, kernel_id, inside_flags[p])
+            vals[p] = v
+            grads[p, 0] = g0
+            grads[p, 1] = g1
+            grads[p, 2] = g2
     return vals, grads
