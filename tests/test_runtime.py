@@ -470,24 +470,21 @@ def test_boundary_takes_file_paths(tmp_path):
     assert np.array_equal(Boundary(path, tpath).gamma(x), boundary_for(sc, tables).gamma(x))
 
 
-def test_particles_with_more_triangles_than_the_scratch_holds_grow_it():
+def test_two_threads_and_a_solvers_loop_grow_the_scratch_too():
     """A fine sphere (20,480 faces) at h = 0.5 r: a particle near it has about 1,300 triangles
-    within h, more than the 256 the scratch arrays start with, so every path regrows them (Python's
-    doubling on 1 and 2 threads, gamma_into's exact count) and resumes. Against the reference."""
+    within h, more than the 256 the scratch arrays start with. test_runtime_index covers one
+    thread; here each of two threads grows its own, and so does gamma_into in a solver's loop.
+    Against the reference."""
     sc = scene_of(meshgen.icosphere(5, 1.0), "outside", h=0.5)
-    b = boundary_for(sc)
     rng = np.random.default_rng(23)
     d = rng.normal(size=(60, 3))
     pts = d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(0.85, 1.15, (60, 1))
-    ref = reference.Reference(sc.vertices, sc.faces, 0.5)
-    want, want_g = ref.evaluate(pts)
-    assert np.all((want > 0) & (want < 1))
-    # the count that forces the growth, from the triangles' distances (independent of the runtime)
+    want, want_g = reference.Reference(sc.vertices, sc.faces, 0.5).evaluate(pts)
+    # the count that forces the growth, from the triangles' centroids (independent of the runtime)
     t = sc.vertices[sc.faces]
     assert (np.linalg.norm(t.mean(axis=1)[None] - pts[:, None], axis=2) < 0.45).sum(axis=1).min() > 256
-    for threads in (1, 2):
-        sc_b = boundary_for(sc, threads=threads)
-        r = sc_b.evaluate(pts, gradient=True)
-        assert np.abs(r.gamma - want).max() < 1e-12 and np.abs(r.gradient - want_g).max() * 0.5 < 1e-12
+    b = boundary_for(sc, threads=2)
+    r = b.evaluate(pts, gradient=True)
     gamma, grad, _ = _solver_loop(tuple(b.model), pts, np.eye(3), np.zeros(3))
-    assert np.abs(gamma - want).max() < 1e-12 and np.abs(grad - want_g).max() * 0.5 < 1e-12
+    for g, gg in ((r.gamma, r.gradient), (gamma, grad)):
+        assert np.abs(g - want).max() < 1e-12 and np.abs(gg - want_g).max() * 0.5 < 1e-12

@@ -37,10 +37,10 @@ def _pool(workers: int) -> ThreadPoolExecutor:
 assert Model._fields[27] == "vertex_offsets" and Work._fields[0] == "tri"
 
 
-@numba.njit(cache=True)
-def new_work(max_valence, n_tri=256):
+def work_arrays(max_valence, n_tri=256):
     """Scratch arrays for one thread (a plain tuple, fields as :class:`~sphprep.runtime.algorithm.Work`):
-    ``n_tri`` triangles near a particle, cones up to ``max_valence``."""
+    ``n_tri`` triangles near a particle, cones up to ``max_valence``. Plain numpy, for Python;
+    :func:`new_work` is the same function compiled, for compiled callers."""
     v = max(max_valence, 1)
     return (np.empty(n_tri, np.int64), np.empty(n_tri, np.int64), np.empty(n_tri), np.empty(CAP, np.int64),
             np.empty(CAP), np.empty(CAP), np.empty(CAP), np.empty(CAP, np.int64), np.empty(4 * CAP, np.int64),
@@ -48,6 +48,9 @@ def new_work(max_valence, n_tri=256):
             np.empty(v), np.empty(v), np.empty(v), np.empty(v), np.empty(v, np.int64), np.empty(v, np.bool_),
             np.empty(STACK, np.int64), np.empty(STACK), np.empty(CAP), np.empty(CAP), np.empty(4 * CAP),
             np.empty((4 * CAP, 3)))
+
+
+new_work = numba.njit(cache=True)(work_arrays)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -99,13 +102,13 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     step = BLOCK if workers > 1 else max(n, 1)
 
     def run(k):
-        w = new_work(max_valence, 256)
+        w = work_arrays(max_valence, 256)
         at = 0
         while at >= 0:
             at = evaluate_block(*m, *w, points, rotation, translation, k * step, n, step, workers * step, at, gamma,
                                 grad, path, n_planes, n_edges, n_vertices, inside)
             if at >= 0:  # as in gamma_into
-                w = new_work(max_valence, 2 * w[0].shape[0])
+                w = work_arrays(max_valence, 2 * w[0].shape[0])
 
     if workers == 1:
         run(0)
