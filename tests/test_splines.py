@@ -237,3 +237,36 @@ def test_octant_sums_give_every_orthogonal_cone(octant_table):
                         - cone_solid(x[:200] - eps * ax, apex, r, n, "poly6", 1.0)) / (2 * eps)
                        for ax in np.eye(3)], axis=1)
         assert np.max(np.linalg.norm(g[:200] - fd, axis=1)) <= 4 * e.attrs["max_grad_error"] + 1e-6, name
+
+
+def test_the_inlined_blocks_do_not_take_over_the_python_callable_ones(tmp_path):
+    """The clean cells' always-inlined copies of the edge and cone blocks (no CPython wrapper) are
+    made from the same Python functions as the blocks Python calls. numba names a cache file by the
+    function's name and line, so a cached inlined copy would be loaded for the Python call and
+    crash it. In a fresh cache: compile the inlined copies first, then call the blocks from Python
+    (a subprocess, so that a crash fails this test alone), against the plane closed form."""
+    import os
+    import subprocess
+    import sys
+
+    script = """
+import numba, numpy as np
+from sphprep.exact.integrals import S1
+from sphprep.facade import default_tables
+from sphprep.prep.scene import prepare_mesh
+from sphprep.runtime import table_blocks as tb
+from sphprep.runtime.model import build_model
+import meshgen, runtime_blocks as rb
+m = build_model(prepare_mesh(meshgen.box(), fluid="outside", h=0.5), default_tables("poly6", h=0.5))
+e_args, c_args = rb.fields(tb.edge, m, 3), rb.fields(tb.cone, m, 4)
+both = numba.njit(lambda e, c: (tb.edge_inlined(*e, 0, -0.6, 0.1), tb.cone_inlined(*c, 0, 0.1, 0.1, 0.1)))
+inlined = both(e_args, c_args)
+v, g1, g2 = tb.edge(*e_args, 0, -0.6, 0.1)
+c = tb.cone(*c_args, 0, 0.1, 0.1, 0.1)
+assert (v, g1, g2) == inlined[0] and c == inlined[1], (v, inlined)
+assert abs(v - S1(0.1, "poly6", 0.5)) < 1e-6, v
+print("ok")
+"""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=os.path.dirname(__file__))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]

@@ -152,5 +152,9 @@ def cone_covers(vertex_rotation, vertex_position, vertex_kind, vertex_shape, sha
 # The clean cells' hot path inlines the edge and cone blocks: numba passes every array argument as
 # 7-11 words, and pushing the ~15 arrays of a call costs more than half a lookup (1 thread, box
 # edge and corner bands: 14 % and 15 %). The general path calls them: one copy of each for LLVM.
-edge_inlined = inlined(edge.py_func)
-cone_inlined = inlined(cone.py_func)
+# Not cached: numba names a cache file by the function's name and line, so these would share (and
+# overwrite) the cache of edge and cone, which Python also calls (with a wrapper these lack). Their
+# callers' cached code contains them: a cached process never compiles them.
+_always_inline = numba.njit(_nrt=False, forceinline=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+edge_inlined = _always_inline(edge.py_func)
+cone_inlined = _always_inline(cone.py_func)
