@@ -114,7 +114,7 @@ def _select(order, cen, axis, lo, hi, kth):
             return
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def _build(lo, hi, leaf_size):
     n = lo.shape[0]
     order = np.arange(n)
@@ -229,7 +229,7 @@ def _box_d2(blo, bhi, i, x0, x1, x2):
     return t0 * t0 + t1 * t1 + t2 * t2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def query_ball(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, x, r, out):
     """Items whose box is at distance < r from the point x (length-3); written to ``out`` (int64).
 

@@ -47,7 +47,7 @@ def _has(items, n, value):
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet, facet_exact, facet_edge_offsets,
                    facet_edges, edge_facets, edge_points, edge_vertices, vertex_position, vertex_offsets,
                    vertex_facets, vertex_edges, vertex_kind, h):

@@ -75,7 +75,7 @@ def _edges9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 SLIVER = 1e-8
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def closest_on_triangle9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     """All-scalar form of :func:`closest_on_triangle`; returns (dist2, region, k, qx, qy, qz)."""
     abx, aby, abz = bx - ax, by - ay, bz - az
@@ -156,7 +156,7 @@ def closest_on_triangle9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     return dx * dx + dy * dy + dz * dz, region, k, qx, qy, qz
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def closest_on_triangle(px, py, pz, a, b, c):
     """Closest point of triangle (a, b, c) to the point (px, py, pz).
 
@@ -167,7 +167,7 @@ def closest_on_triangle(px, py, pz, a, b, c):
     return closest_on_triangle9(px, py, pz, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def segment_distance2(p, a, b):
     """Squared distance from p to the segment [a, b] (a zero-length segment is the point a)."""
     d2, _, _, _, _ = _seg9(p[0], p[1], p[2], a[0], a[1], a[2], b[0], b[1], b[2])
@@ -184,13 +184,13 @@ def _ray2(px, py, pz, ax, ay, az, ux, uy, uz):
     return dx * dx + dy * dy + dz * dz
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def ray_distance2(p, apex, u):
     """Squared distance from p to the ray apex + t u, t >= 0 (u unit)."""
     return _ray2(p[0], p[1], p[2], apex[0], apex[1], apex[2], u[0], u[1], u[2])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def sector_distance2(p, apex, r0, r1, n, angle):
     """Squared distance from p to the infinite planar sector (apex, r0 -> r1 about n, angle)."""
     rx, ry, rz = p[0] - apex[0], p[1] - apex[1], p[2] - apex[2]

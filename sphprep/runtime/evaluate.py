@@ -53,7 +53,7 @@ def work_arrays(max_valence, n_tri=256):
 new_work = numba.njit(cache=True)(work_arrays)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)
 def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
                start=0, stop=-1, chunk=0, stride=0):
     """Particles start..stop-1 (stop -1: all) on this thread; ``m`` is ``tuple(model)``. With

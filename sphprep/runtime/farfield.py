@@ -46,7 +46,7 @@ def grid_for(lo: np.ndarray, hi: np.ndarray, h: float) -> tuple[np.ndarray, floa
     return lo, cell, shape
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def _near_counts(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h):
     """Per cell, how many triangle boxes come within h + half a cell diagonal of its centre (near
     cells: > 0; the counts size the near cells' lists)."""
@@ -66,7 +66,7 @@ def _near_counts(node_lo, node_hi, node_first, node_count, item_lo, item_hi, ord
     return count
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, V, F,
                face_normal, edge_pn, vertex_pn, h):
     """Cell states: the indicator of each far cell's connected surface-free region, and for a near
@@ -133,7 +133,7 @@ def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, 
     return state
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, no_cfunc_wrapper=True)
 def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, lo, cell, shape, h, state,
                 count, max_entries):
     """(index (ceil(cells / 32),) int64, start (near cells + 1,) int32, slots int32): for each near

@@ -43,7 +43,7 @@ def _weights(x, lo, inv_step, n):
     return np.uint64(i - 1), w0, w1, w2, w3, g0, g1, g2, g3
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def hermite(values, tangents, lo, inv_step, u):
     """S1 at u = d/h from node values and tangents (slope x step; cubic Hermite); clamped outside the
     grid (exact)."""
@@ -69,7 +69,7 @@ def hermite(values, tangents, lo, inv_step, u):
     return min(max(v, 0.0), 1.0), dv
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def bspline2(coef, lo0, inv0, lo1, inv1, x0, x1):
     """Value and gradient of a 2D tensor cubic B-spline with coefficients ``coef`` (n0, n1)."""
     i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo0, inv0, coef.shape[0])
@@ -93,7 +93,7 @@ def bspline2(coef, lo0, inv0, lo1, inv1, x0, x1):
     return v, g0, g1
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def bspline3(coef, lo, inv_step, x0, x1, x2):
     """Value and gradient of a 3D tensor cubic B-spline; ``lo``, ``inv_step`` of length 3."""
     i0, a0, a1, a2, a3, da0, da1, da2, da3 = _weights(x0, lo[0], inv_step[0], coef.shape[0])

@@ -23,14 +23,14 @@ OCTANT_SIGNS = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o 
 NO_TABLE, OCTANT, SHAPE = 0, 1, 2
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def plane(plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, d):
     """(S1, dS1/dd) at signed distance d."""
     v, g = hermite(plane_values, plane_tangents, plane_lo, plane_inv_step, d * inv_h)
     return v, g * inv_h
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge_generic_lo, edge_generic_inv_step,
          edge_slices, slice_lo, slice_inv_step, plane_values, plane_tangents, plane_lo, plane_inv_step, inv_h, e,
          d1, d2):
@@ -81,7 +81,7 @@ def _local(vertex_rotation, vertex_position, inv_h, s, x0, x1, x2):
             rot[2, 0] * r0 + rot[2, 1] * r1 + rot[2, 2] * r2)
 
 
-@numba.njit(cache=True, _nrt=False)
+@numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, octant_lo, octant_inv_step,
          vertex_shape, shape_radius, shapes, shape_lo, shape_inv_step, inv_h, s, x0, x1, x2):
     """(|cone_s|, gradient) at world point x of shared vertex s, which must have a table."""
