@@ -50,7 +50,7 @@ def work_arrays(max_valence, n_tri=256):
             np.empty((4 * CAP, 3)))
 
 
-new_work = numba.njit(cache=True)(work_arrays)
+new_work = numba.njit(cache=True, no_cfunc_wrapper=True)(work_arrays)
 
 
 @numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)
