@@ -475,6 +475,8 @@ def test_two_threads_and_a_solvers_loop_grow_the_scratch_too():
     within h, more than the 256 the scratch arrays start with. test_runtime_index covers one
     thread; here each of two threads grows its own, and so does gamma_into in a solver's loop.
     Against the reference."""
+    from sphprep.runtime.evaluate import BLOCK
+
     sc = scene_of(meshgen.icosphere(5, 1.0), "outside", h=0.5)
     rng = np.random.default_rng(23)
     d = rng.normal(size=(60, 3))
@@ -483,8 +485,13 @@ def test_two_threads_and_a_solvers_loop_grow_the_scratch_too():
     # the count that forces the growth, from the triangles' centroids (independent of the runtime)
     t = sc.vertices[sc.faces]
     assert (np.linalg.norm(t.mean(axis=1)[None] - pts[:, None], axis=2) < 0.45).sum(axis=1).min() > 256
+    # 20 copies: more than one BLOCK, so that evaluate_into runs both threads (each takes every
+    # other block), and each starts with its own 256-triangle scratch
+    many = np.tile(pts, (20, 1))
+    assert len(many) > 2 * BLOCK
     b = boundary_for(sc, threads=2)
-    r = b.evaluate(pts, gradient=True)
+    r = b.evaluate(many, gradient=True)
     gamma, grad, _ = _solver_loop(tuple(b.model), pts, np.eye(3), np.zeros(3))
-    for g, gg in ((r.gamma, r.gradient), (gamma, grad)):
-        assert np.abs(g - want).max() < 1e-12 and np.abs(gg - want_g).max() * 0.5 < 1e-12
+    for g, gg in ((r.gamma, r.gradient), (np.tile(gamma, 20), np.tile(grad, (20, 1)))):
+        assert np.abs(g - np.tile(want, 20)).max() < 1e-12
+        assert np.abs(gg - np.tile(want_g, (20, 1))).max() * 0.5 < 1e-12
