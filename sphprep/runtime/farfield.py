@@ -18,8 +18,8 @@ import math
 import numba
 import numpy as np
 
-from .jit import inlined
 from .bvh import STACK, _inside9, ball_items, nearest_face
+from .jit import inlined
 
 #: upper bound on the number of grid cells (a byte of state each, plus the near-cell index)
 MAX_CELLS = 1 << 21
