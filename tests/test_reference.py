@@ -218,3 +218,28 @@ def test_inputs_and_refusals():
         reference.gamma_solid((V, F), np.zeros((2, 2)), 0.5)
     with pytest.raises(SphprepError):
         reference.gamma_solid("mesh.stl", pts, 0.5)
+
+
+def test_points_on_the_edges_of_a_cad_mesh_resolve():
+    """On angle_block.STL, 11 of its 1,056 edge midpoints once stopped the reference ("cannot
+    resolve points lying on the surface ..."): there the rounded sign of the point's in-plane offset
+    from the edge line gave one face of the edge the angle 2 pi and the other 0, so the pseudo-normal
+    was one face's normal, running along the other face's plane. Truth: the mean of the values
+    1e-6 h to either side along the two faces' mean normal (gamma' is C^1, so to ~1e-12)."""
+    trimesh = pytest.importorskip("trimesh")
+    from sphprep.prep.scene import prepare_mesh
+
+    path = MESHES / "angle_block.STL"
+    if not path.exists():
+        pytest.skip(f"real mesh {path} not present (../shared/meshes is not checked out)")
+    h = 0.142
+    sc = prepare_mesh(path, h=h)
+    m = trimesh.Trimesh(sc.vertices, sc.faces, process=False)
+    ref = reference.Reference(sc.vertices, sc.faces, h)
+    mid = m.vertices[m.face_adjacency_edges].mean(axis=1)
+    normal = m.face_normals[m.face_adjacency].sum(axis=1)
+    normal /= np.linalg.norm(normal, axis=1)[:, None]
+    got = ref.gamma_solid(mid)  # all 1,056 resolve
+    step = 1e-6 * h * normal
+    want = 0.5 * (ref.gamma_solid(mid + step) + ref.gamma_solid(mid - step))
+    assert np.abs(got - want).max() < 1e-10

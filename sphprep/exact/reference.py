@@ -631,9 +631,13 @@ class Reference:
                     on = dist2 < tau * tau
                     if np.any(on):
                         # weight = the angle the triangle spans around the point (2pi, pi, corner angle)
+                        # an edge line within tau of the point passes through it: its term is 0, so
+                        # each triangle of the edge spans pi (its corner angle at a vertex). By the
+                        # rounded sign of ell, one would span 2 pi and the other 0, and the
+                        # pseudo-normal would be one face's normal, along the other face's plane
                         ea = np.abs(loc.ell_s[on])
-                        span = (np.sign(loc.ell_s[on]) * (np.arctan2(loc.t1[on], ea)
-                                                          - np.arctan2(loc.t0[on], ea))).sum(axis=1)
+                        sg = np.where(ea <= tau, 0.0, np.sign(loc.ell_s[on]))
+                        span = (sg * (np.arctan2(loc.t1[on], ea) - np.arctan2(loc.t0[on], ea))).sum(axis=1)
                         for c in range(3):
                             pn[start:stop, c] += np.bincount(I[on], span * self.n[J[on], c], minlength=stop - start)
                 near = dist2 < 1.0
