@@ -218,6 +218,33 @@ def test_box_like_scenes_with_generic_tables_take_the_table_path(name):
     assert path_shares(r.diagnostics["path"])["table"] > 0.95
 
 
+NOTCHED = {
+    "seven-eighths cube": [(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1) if (i, j, k) != (1, 1, 1)],
+    "three-cube L": [(0, 0, 0), (1, 0, 0), (1, 1, 0)],
+}
+
+
+@pytest.mark.parametrize("name", list(NOTCHED))
+def test_notched_bodies_at_h_near_their_size_are_exact(name):
+    """Two vertex residuals do not add up in general: seen from outside these unions of unit cubes,
+    with every vertex an orthogonal corner or saddle that generic tables carry, the sum with all the
+    residuals in reach was off by up to 0.97 at h = 1.5 and 3 (0.9 was the fluid's share, and the sum
+    gave nearly none). A particle with two vertices in reach takes the exact path."""
+    cells = NOTCHED[name]
+    mesh = trimesh.boolean.union([trimesh.creation.box(bounds=[c, np.add(c, 1.0)]) for c in cells],
+                                 engine="manifold")
+    for k, h in enumerate((0.8, 1.5, 3.0)):
+        sc = prepare_mesh((mesh.vertices, mesh.faces), fluid="outside", h=h)
+        b = boundary_for(sc)
+        assert b.vertices_without_table == 0
+        rng = np.random.default_rng(40 + k)
+        pts = rng.uniform(sc.vertices.min(0) - h, sc.vertices.max(0) + h, (400, 3))
+        err, gerr, r = errors(b, sc, pts, h)
+        assert err.max() <= 1e-5 and gerr.max() <= 1e-4, (h, pts[np.argmax(err)], err.max())
+        if h < 1.0:  # the tables still serve where at most one vertex reaches
+            assert (r.diagnostics["path"] == TABLE).sum() > 50
+
+
 def test_vertices_without_a_table_send_their_particles_to_the_exact_path():
     """The pyramid's five vertices are not orthogonal: with generic tables the particles near them are
     exact, the rest hold the tables' error; no warning is needed."""

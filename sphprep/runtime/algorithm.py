@@ -248,13 +248,14 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
 @inner
 def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi, order, vertex_position,
                       vertex_reach, vertex_kind, x0, x1, x2, out, stack):
-    """The shared vertices whose reach contains x, into ``out``; -1 as soon as one of them has no
-    table (the particle takes the exact path: on a curved mesh that is the first one found) or
-    ``out`` is full. A traversal of the vertex BVH, whose boxes are the vertices' reach."""
+    """The shared vertex whose reach contains x, into ``out[0]`` (returns 0 or 1); -1 as soon as one
+    has no table (on a curved mesh that is the first one found) or a second one is found: the
+    particle takes the exact path. Two vertex residuals do not add up in general (on a notched body
+    at h near its size the sum was off by up to 0.97, docs/method.md §5). A traversal of the vertex
+    BVH, whose boxes are the vertices' reach."""
     m = node_lo.shape[0]
     if m == 0:
         return 0
-    cap = out.shape[0]
     stack[0] = 0
     sp = 1
     cnt = 0
@@ -275,7 +276,7 @@ def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi
                 dz = x2 - vertex_position[s, 2]
                 if dx * dx + dy * dy + dz * dz >= vertex_reach[s] ** 2:
                     continue
-                if vertex_kind[s] == NO_TABLE or cnt == cap:
+                if vertex_kind[s] == NO_TABLE or cnt == 1:
                     return -1
                 out[cnt] = s
                 cnt += 1
@@ -406,7 +407,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 bf, br, bk, bqx, bqy, bqz = -1, 0, 0, 0.0, 0.0, 0.0
                 V = vertices
                 at_h = False
-                # vertices whose residual reaches x; one without a table sends x to the exact path
+                # the vertex whose residual reaches x; one without a table, or two, send x to the exact path
                 nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,
                                        vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1, x2,
                                        vsel, stack)
