@@ -273,6 +273,36 @@ def test_scene_tables_are_exact_to_their_error_on_sharp_shapes():
         assert err.max() <= 1e-4, (fluid, err.max())
 
 
+def test_a_sharp_vertex_residual_is_added_only_where_the_surface_is_its_cone():
+    """A sharp cone's residual reaches up to 3 h. On this union of three rotated boxes (scene
+    tables) the sharpest vertex's reach took in particles near other facets, where its infinite
+    sectors are not the mesh: adding C_v there was off by up to 0.98. The particle now keeps the
+    residual only when its active facets and edges are the cone's active sectors and rays."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(2)
+    boxes = []
+    for k in range(3):
+        b = trimesh.creation.box(extents=rng.uniform(0.5, 1.5, 3))
+        T = np.eye(4)
+        T[:3, :3] = Rotation.random(random_state=20 + k).as_matrix()
+        T[:3, 3] = rng.normal(scale=0.4, size=3)
+        boxes.append(b.apply_transform(T))
+    mesh = trimesh.boolean.union(boxes, engine="manifold")
+    h = 0.15 * float(np.ptp(mesh.vertices, axis=0).max())
+    sc = prepare_mesh((mesh.vertices, mesh.faces), fluid="outside", h=h)
+    b = boundary_for(sc, bake_tables(h, scene=sc, progress=None))
+    m = b.model
+    v = int(np.argmax(m.vertex_reach))
+    assert m.vertex_reach[v] > 2.5 * h and m.vertex_kind[v] != 0
+    d = rng.normal(size=(3000, 3))
+    d *= (rng.uniform(0.0, 1.0, 3000) ** (1 / 3) * m.vertex_reach[v] / np.linalg.norm(d, axis=1))[:, None]
+    pts = m.vertex_position[v] + d
+    err, _, r = errors(b, sc, pts, h)
+    assert err.max() <= 1e-4, (pts[np.argmax(err)], err.max())
+    assert (r.diagnostics["path"] == TABLE).sum() > 300
+
+
 # ---- properties of the answer -------------------------------------------------------------------
 def test_order_independence():
     """Permuting faces (hence facets, edges and vertices in the file) changes nothing beyond 1e-12."""

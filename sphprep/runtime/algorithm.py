@@ -642,6 +642,24 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                         break
                     if not active:
                         continue
+                    # C_v corrects the sum only where the surface within h is v's cone: the scene's active
+                    # facets and edges must be the cone's active sectors and rays. A sharp cone's reach
+                    # (up to 3 h) can take in another part of the surface, where its infinite sectors are
+                    # not the mesh (off by 0.98 on a union of rotated boxes, scene tables)
+                    j0 = vertex_offsets[s]
+                    same = True
+                    n_sec = 0
+                    n_ray = 0
+                    for k in range(vertex_offsets[s + 1] - j0):
+                        if c_sec[k] < h * h:
+                            n_sec += 1
+                            same = same and _index_of(fac, nf, vertex_facets[j0 + k]) >= 0
+                        if c_link[k]:
+                            n_ray += 1
+                            same = same and _index_of(edg, ne, vertex_edges[j0 + k]) >= 0
+                    if not same or n_sec != nf or n_ray != ne:
+                        at_h = True  # integrate instead (below)
+                        break
                     cv, v0, v1, v2 = cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant,
                                           octant_lo, octant_inv_step, vertex_shape, shape_radius, shapes, shape_lo,
                                           shape_inv_step, inv_h, s, x0, x1, x2)
@@ -653,7 +671,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     g1 += v1 - c1
                     g2 += v2 - c2
                     n_res += 1
-                if at_h:  # a cone feature at distance h (to rounding): integrate instead
+                if at_h:  # a cone feature at distance h (to rounding), or a cone that is not the surface: integrate
                     v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
                     r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
                     break
