@@ -560,8 +560,32 @@ def sliver_cases(h: float) -> list[Case]:
 
 
 #: case group -> builder, in report order
+def notched_cases(h: float) -> list[Case]:
+    """Unions of cubes of side h / 3 seen from outside (a 7/8 cube, an L of three), where every
+    vertex is an orthogonal corner or saddle and several vertex residuals overlap in one support:
+    their sum was off by up to 0.97 until two vertices in reach sent a particle to the exact path
+    (docs/method.md §5)."""
+    side = h / 3.0
+    specs = (("seven-eighths-cube", [(i, j, k) for i in (0, 1) for j in (0, 1) for k in (0, 1)
+                                     if (i, j, k) != (1, 1, 1)]),
+             ("three-cube-L", [(0, 0, 0), (1, 0, 0), (1, 1, 0)]))
+    out = []
+    for name, cells in specs:
+        m = trimesh.boolean.union([trimesh.creation.box(bounds=side * np.array([c, np.add(c, 1)], float))
+                                   for c in cells], engine="manifold")
+        V, F = np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+        rng = np.random.default_rng(len(cells))
+        pts = np.vstack([rng.uniform(V.min(0) - h, V.max(0) + h, (400, 3)),
+                         shell_points(np.full(3, side), [r * h for r in RADII], fibonacci_sphere(24))])
+        paths = [line(np.array([-h, 1.5 * side, 2.6 * side]), np.array([2 * side + h, 1.5 * side, 2.6 * side]),
+                      1e-3 * h)]
+        out.append(Case(f"notched/{name}", "notched", f"{name}, cubes of side h/3, from outside", V, F,
+                        "outside", h, pts, paths))
+    return out
+
+
 GROUPS = {"dihedral": dihedral_cases, "placement": placement_cases, "penetration": penetration_cases,
-          "valence": valence_cases, "scale": scale_cases, "sliver": sliver_cases}
+          "valence": valence_cases, "scale": scale_cases, "sliver": sliver_cases, "notched": notched_cases}
 
 #: the fast subset the tests (and ``--quick``) run
 QUICK_CASES = ("dihedral/knife-1deg", "dihedral/ridge-1e-3rad", "placement/box-obstacle",
