@@ -6,14 +6,16 @@
    or cone (clean_cells.py); otherwise the triangles within h of x, from the near cell's list (or
    the BVH); none: the side of the cell's centre or of the nearest triangle (path FAR);
 2. the side of x (solid or fluid) from the nearest of them and its pseudo-normal. A particle that
-   a vertex without a table reaches (every near particle of a curved mesh) is integrated at once
-   instead, and takes its side from the sign of the triangle sum when that is sure;
-3. the active facets, shared edges and vertex residuals; the TABLE path serves x when every
-   vertex in reach has a residual table, the active facets form one sheet, none of them is
-   flagged non-planar, and the lists fit the work arrays; otherwise the EXACT path integrates
-   the triangles within h in closed form (exact_path.py);
+   a vertex without a table reaches (every near particle of a curved mesh), or two vertices do
+   (residuals do not add up in general, docs/method.md §5), is integrated at once instead, and
+   takes its side from the sign of the triangle sum when that is sure;
+3. the active facets, shared edges and the vertex residual; the TABLE path serves x when at most
+   one vertex is in reach and has a residual table, the active facets form one sheet, none of
+   them is flagged non-planar, and the lists fit the work arrays; otherwise the EXACT path
+   integrates the triangles within h in closed form (exact_path.py);
 4. TABLE: the net form of docs/method.md §4 from the particle's own side, plus the vertex
-   residuals C_v = |cone_v| - core_v (§5), each core formed with the same rules.
+   residual C_v = |cone_v| - core_v (§5), its core formed with the same rules, where the cone's
+   active sectors and rays are exactly x's active facets and edges (else EXACT).
 
 Its arguments are the :class:`~sphprep.runtime.model.Model`'s fields and a :class:`Work` of
 scratch arrays owned by the calling thread (``evaluate.new_work``), all plain arrays. A solver's
