@@ -22,9 +22,10 @@ import sphprep
 from sphprep.errors import SphprepError
 from sphprep.exact.reference import Reference
 from sphprep.prep.scene import prepare_mesh
+from sphprep.tools.scenes import union_of_cubes
 
 
-def union_of_cubes(seed: int):
+def random_body(seed: int):
     rng = np.random.default_rng(seed)
     n, cells = int(rng.integers(3, 9)), {(1, 1, 1)}
     while len(cells) < n:  # grow from a random cube by a random face, inside a 3 x 3 x 3 block
@@ -32,8 +33,7 @@ def union_of_cubes(seed: int):
         axis = int(rng.integers(3))
         c[axis] = min(max(c[axis] + int(rng.choice([-1, 1])), 0), 2)
         cells.add(tuple(c))
-    boxes = [trimesh.creation.box(bounds=[np.array(c, float), np.array(c, float) + 1]) for c in cells]
-    return trimesh.boolean.union(boxes, engine="manifold"), len(cells)
+    return union_of_cubes(cells), len(cells)
 
 
 def main() -> None:
@@ -46,7 +46,7 @@ def main() -> None:
     worst = 0.0
     print("| body | cubes | fluid | h | max error | table | exact |\n| --- | --- | --- | --- | --- | --- | --- |")
     for seed in range(first, last):
-        mesh, n = union_of_cubes(seed)
+        mesh, n = random_body(seed)
         fluid = "inside" if seed % 3 == 0 else "outside"
         rng = np.random.default_rng(1000 + seed)
         for h in (0.3, 0.8, 1.5, 3.0):

@@ -27,6 +27,7 @@ from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.algorithm import EXACT, FAR, TABLE
 from sphprep.runtime.boundary import Boundary, path_shares
 from sphprep.runtime.evaluate import gamma_into
+from sphprep.tools.scenes import union_of_cubes
 
 H = 0.3
 #: the exact path's tolerance (rounding of the closed form; measured below 1e-14)
@@ -231,8 +232,7 @@ def test_notched_bodies_at_h_near_their_size_are_exact(name):
     residuals in reach was off by up to 0.97 at h = 1.5 and 3 (0.9 was the fluid's share, and the sum
     gave nearly none). A particle with two vertices in reach takes the exact path."""
     cells = NOTCHED[name]
-    mesh = trimesh.boolean.union([trimesh.creation.box(bounds=[c, np.add(c, 1.0)]) for c in cells],
-                                 engine="manifold")
+    mesh = union_of_cubes(cells)
     for k, h in enumerate((0.8, 1.5, 3.0)):
         sc = prepare_mesh((mesh.vertices, mesh.faces), fluid="outside", h=h)
         b = boundary_for(sc)

@@ -49,7 +49,7 @@ from sphprep.facade import boundary_for, default_tables
 from sphprep.geometry import wedge_distances
 from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.boundary import path_shares
-from sphprep.tools.scenes import box, l_prism, prism_arrays as prism_mesh, triangulate_polygon
+from sphprep.tools.scenes import box, l_prism, prism_arrays as prism_mesh, triangulate_polygon, union_of_cubes
 
 #: accuracy gate: measured error <= ERROR_FACTOR x the tables' recorded max error (+ rounding)
 ERROR_FACTOR = 3.0
@@ -559,7 +559,6 @@ def sliver_cases(h: float) -> list[Case]:
     return out
 
 
-#: case group -> builder, in report order
 def notched_cases(h: float) -> list[Case]:
     """Unions of cubes of side h / 3 seen from outside (a 7/8 cube, an L of three), where every
     vertex is an orthogonal corner or saddle and several vertex residuals overlap in one support:
@@ -571,8 +570,7 @@ def notched_cases(h: float) -> list[Case]:
              ("three-cube-L", [(0, 0, 0), (1, 0, 0), (1, 1, 0)]))
     out = []
     for name, cells in specs:
-        m = trimesh.boolean.union([trimesh.creation.box(bounds=side * np.array([c, np.add(c, 1)], float))
-                                   for c in cells], engine="manifold")
+        m = union_of_cubes(cells, side)
         V, F = np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
         rng = np.random.default_rng(len(cells))
         pts = np.vstack([rng.uniform(V.min(0) - h, V.max(0) + h, (400, 3)),
@@ -584,6 +582,7 @@ def notched_cases(h: float) -> list[Case]:
     return out
 
 
+#: case group -> builder, in report order
 GROUPS = {"dihedral": dihedral_cases, "placement": placement_cases, "penetration": penetration_cases,
           "valence": valence_cases, "scale": scale_cases, "sliver": sliver_cases, "notched": notched_cases}
 

@@ -164,6 +164,14 @@ def pyramid_pit(width: float, depth: float, pit_half_width: float, pit_depth: fl
     return _trimesh(v, faces)
 
 
+def union_of_cubes(cells, side: float = 1.0) -> trimesh.Trimesh:
+    """The union (manifold3d) of the axis-aligned cubes of edge ``side`` at integer grid cells
+    ``cells`` ((i, j, k) each): notched bodies whose vertices are orthogonal corners and saddles."""
+    boxes = [trimesh.creation.box(bounds=float(side) * np.array([c, np.add(c, 1)], float)) for c in cells]
+    m = trimesh.boolean.union(boxes, engine="manifold")
+    return _trimesh(m.vertices, m.faces)
+
+
 def icosphere(subdivisions: int, radius: float) -> trimesh.Trimesh:
     """Geodesic sphere (trimesh's icosphere), normals outward."""
     m = trimesh.creation.icosphere(subdivisions=int(subdivisions), radius=float(radius))
