@@ -71,7 +71,7 @@ class Work(NamedTuple):
     edg: np.ndarray        # active shared edges (scene ids)
     edg_a: np.ndarray      # local index of each edge's first facet
     edg_b: np.ndarray      # and second facet
-    vsel: np.ndarray       # vertices whose residual reaches x
+    vsel: np.ndarray       # the vertex whose residual reaches x (one at most: vertices_in_reach)
     # cone scratch, one entry per sector/ray of the vertex being summed
     c_d: np.ndarray
     c_sec: np.ndarray
@@ -653,7 +653,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     n_sec = 0
                     n_ray = 0
                     for k in range(vertex_offsets[s + 1] - j0):
-                        if c_sec[k] < h * h:
+                        if c_sec[k] < h2:
                             n_sec += 1
                             same = same and _index_of(fac, nf, vertex_facets[j0 + k]) >= 0
                         if c_link[k]:

@@ -44,7 +44,7 @@ def work_arrays(max_valence, n_tri=256):
     v = max(max_valence, 1)
     return (np.empty(n_tri, np.int64), np.empty(n_tri, np.int64), np.empty(n_tri), np.empty(CAP, np.int64),
             np.empty(CAP), np.empty(CAP), np.empty(CAP), np.empty(CAP, np.int64), np.empty(4 * CAP, np.int64),
-            np.empty(4 * CAP, np.int64), np.empty(4 * CAP, np.int64), np.empty(CAP, np.int64),
+            np.empty(4 * CAP, np.int64), np.empty(4 * CAP, np.int64), np.empty(1, np.int64),
             np.empty(v), np.empty(v), np.empty(v), np.empty(v), np.empty(v, np.int64), np.empty(v, np.bool_),
             np.empty(STACK, np.int64), np.empty(STACK), np.empty(CAP), np.empty(CAP), np.empty(4 * CAP),
             np.empty((4 * CAP, 3)))
