@@ -45,6 +45,44 @@ def test_weld_tolerance_is_relative_to_the_diagonal_and_overridable():
         prepare_mesh((v, f), weld_tol=-1.0)
 
 
+def _box_with_sliver(size, offset, height):
+    """A box whose bottom front edge carries a vertex m at its middle, lifted by ``height`` off the
+    edge: one face beside the edge is split at m, the other is not, and the sliver (a, m, b) closes
+    the gap between them."""
+    v, f = meshgen.box()
+    a, b = 0, 1
+    mid = 0.5 * (v[a] + v[b])
+    out = mid - v.mean(axis=0)
+    out -= out.dot(v[b] - v[a]) / np.dot(v[b] - v[a], v[b] - v[a]) * (v[b] - v[a])
+    m = mid + height / size * out / np.linalg.norm(out)
+    v = np.vstack([v, m]) * size + offset
+    k = next(i for i, t in enumerate(f) if {a, b} <= set(t.tolist()))
+    t = f[k].tolist()
+    i = next(i for i in range(3) if {t[i], t[(i + 1) % 3]} == {a, b})
+    p, q, o = t[i], t[(i + 1) % 3], t[(i + 2) % 3]
+    faces = [row for j, row in enumerate(f.tolist()) if j != k] + [[p, 8, o], [8, q, o], [q, 8, p]]
+    return v, np.array(faces)
+
+
+def test_a_cap_that_float32_rounding_flattened_splits_the_face_across_it(tmp_path):
+    # a 1e-5-high sliver on a box of side 40, 400 units from the origin: float32 (an STL file) puts
+    # its apex exactly on the edge, a zero-area cap; removing it alone leaves a T-junction (open)
+    v, f = _box_with_sliver(40.0, np.array([400.0, -280.0, 140.0]), 1e-5)
+    assert prepare_mesh((v, f)).summary()["faces_split_at_caps"] == 0  # float64: a sliver, kept
+    path = tmp_path / "box.stl"
+    trimesh.Trimesh(v, f, process=False).export(path)
+    rounded = trimesh.load(path, process=False)
+    assert np.any(np.linalg.norm(np.cross(*(rounded.triangles[:, 1:] - rounded.triangles[:, :1]).transpose(1, 0, 2)),
+                                 axis=1) == 0.0)  # the cap is there
+    scene = prepare_mesh(path)
+    s = scene.summary()
+    assert s["watertight"] and s["faces_split_at_caps"] == 1 and s["removed_degenerate_faces"] == 1
+    assert s["faces"] == 14 and s["vertices"] == 9
+    closed = trimesh.Trimesh(scene.vertices, scene.faces, process=False)
+    assert closed.is_watertight and abs(closed.volume) == pytest.approx(40.0 ** 3, rel=1e-9)
+    assert "split 1 faces" in scene.report()
+
+
 def test_degenerate_and_duplicate_faces_are_removed():
     v, f = meshgen.box()
     v = np.vstack([v, [[0.5, 0.0, 0.0]]])  # a vertex on the box's bottom front edge, used only by a sliver
@@ -251,7 +289,9 @@ REAL = {
     "triple_vierbein.obj": ("20 non-manifold edges", None),
     "hourglass_ico.obj": ("1 non-manifold vertices", None),  # two icosahedra touching at a vertex
     "teapot.obj": ("non-manifold vertices", None),  # open patches that also touch at a vertex
-    "wallhole.obj": ("non-manifold vertices", None),  # fan-triangulated n-gons: slivers removed leave bow-ties
+    # fan-triangulated n-gons: their zero-area caps are split away (T-junctions), and then two faces of
+    # the wall at x = 10 lie on top of each other across the edge (10, 0, -4)-(10, 0, -6)
+    "wallhole.obj": ("folds back on itself", None),
     "moebius.obj": ("non-orientable", None),
 }
 

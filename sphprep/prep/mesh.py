@@ -423,7 +423,7 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
     with np.errstate(invalid="ignore", divide="ignore"):
         degenerate = repeated | ~(double_area > height_tol * longest)
-    f = f[~degenerate]
+    f, n_split = _split_across_caps(v, f, degenerate, degenerate & ~repeated)
     n_degenerate = int(degenerate.sum())
     if len(f) == 0:
         raise SphprepError("the mesh is empty after removing degenerate (zero-area) faces; it has no surface to use")
@@ -546,6 +546,7 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
         "degenerate_faces": n_degenerate,
         "duplicate_faces": n_duplicate,
         "removed_faces": n_degenerate + n_duplicate,
+        "faces_split_at_caps": int(n_split),
         "bbox_diagonal": diag,
         "merged_bodies": 0,
     }
@@ -555,6 +556,64 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
         "degenerate_height_tol": height_tol,
     }
     return CleanMesh(v, f, topo, body, n_bodies, body_closed, depth, open_edges, fluid, tolerances, stats, warnings)
+
+
+def _split_across_caps(v: np.ndarray, f: np.ndarray, degenerate: np.ndarray,
+                       cap: np.ndarray) -> tuple[np.ndarray, int]:
+    """The faces without the ``degenerate`` ones, where each cap (three distinct collinear vertices
+    a, m, b, with m on the segment ab) has split the face across its long edge ab at m.
+
+    Removing a cap alone leaves a T-junction: ab on one side, am and mb on the other, so the mesh
+    reads as open. Caps are what a float32 STL makes of thin slivers far from the origin (the 7/8
+    cube of ../shared moved 400 units away). Faces with a repeated vertex need nothing: their
+    neighbours already share the remaining edge. Returns (faces, number of splits)."""
+    caps = list(np.flatnonzero(cap))
+    if not caps:
+        return f[~degenerate], 0
+    faces = [list(t) for t in f[~degenerate]]
+    owners: dict[tuple[int, int], set[int]] = {}
+
+    def add(k):
+        t = faces[k]
+        for i in range(3):
+            owners.setdefault((min(t[i], t[i - 1]), max(t[i], t[i - 1])), set()).add(k)
+
+    def drop(k):
+        t = faces[k]
+        for i in range(3):
+            owners[(min(t[i], t[i - 1]), max(t[i], t[i - 1]))].discard(k)
+
+    for k in range(len(faces)):
+        add(k)
+    splits = 0
+    pending = caps
+    while pending:  # a cap whose long edge another cap's split creates is taken on the next round
+        waiting = []
+        for c in pending:
+            tri = v[f[c]]
+            m = int(np.argmax(np.linalg.norm(tri[[1, 2, 0]] - tri[[2, 0, 1]], axis=1)))  # opposite the long edge
+            a, b, mid = int(f[c][(m + 1) % 3]), int(f[c][(m + 2) % 3]), int(f[c][m])
+            across = owners.get((min(a, b), max(a, b)), set())
+            # a T-junction: ab has one face left, am and mb one each on the other side. Otherwise the
+            # cap was an extra face (a dirty mesh), and removing it is all there is to do
+            beside = [owners.get((min(a, mid), max(a, mid)), set()), owners.get((min(mid, b), max(mid, b)), set())]
+            if len(across) != 1 or any(len(o) != 1 or o == across for o in beside):
+                waiting.append(c)
+                continue
+            k = next(iter(across))
+            t = faces[k]
+            i = next(i for i in range(3) if {t[i], t[(i + 1) % 3]} == {a, b})
+            p, q, o = t[i], t[(i + 1) % 3], t[(i + 2) % 3]
+            drop(k)
+            faces[k] = [p, mid, o]
+            faces.append([mid, q, o])
+            add(k)
+            add(len(faces) - 1)
+            splits += 1
+        if len(waiting) == len(pending):
+            break  # the rest have no single face across their long edge: removed as they are
+        pending = waiting
+    return np.asarray(faces, dtype=f.dtype).reshape(-1, 3), splits
 
 
 def _name_groups(groups: list[np.ndarray], most: int = 6) -> str:

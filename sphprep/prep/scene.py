@@ -63,6 +63,7 @@ class Scene(SceneData):
             "removed_faces": int(self.stats.get("removed_faces", 0)),
             "removed_degenerate_faces": int(self.stats.get("degenerate_faces", 0)),
             "removed_duplicate_faces": int(self.stats.get("duplicate_faces", 0)),
+            "faces_split_at_caps": int(self.stats.get("faces_split_at_caps", 0)),
             "merged_bodies": int(self.stats.get("merged_bodies", 0)),
             "shared_edges": {
                 "total": self.n_edges,
@@ -104,6 +105,8 @@ class Scene(SceneData):
             + f", {'closed' if s['watertight'] else str(s['open_edges']) + ' open edges'}",
             f"cleaning    welded {s['welded_vertices']} vertices, removed {s['removed_degenerate_faces']} degenerate "
             f"and {s['removed_duplicate_faces']} duplicate faces"
+            + (f", split {s['faces_split_at_caps']} faces where a zero-area cap had been (T-junctions)"
+               if s["faces_split_at_caps"] else "")
             + (f", merged {s['merged_bodies']} overlapping or touching bodies into their union"
                if s["merged_bodies"] else ""),
             f"facets      {s['facets']}, largest deviation from planar {s['facet_deviation_max']:.3g}"
