@@ -17,6 +17,7 @@ import numpy as np
 
 from sphprep.errors import SphprepError, check_h
 from sphprep.runtime.boundary import Boundary
+from sphprep.runtime.model import MAX_TABLE_ERROR
 from sphprep.tables_file import KERNEL_NAMES, Tables, load_tables
 
 #: where shipped default tables are looked for (besides $SPHPREP_TABLES_DIR)
@@ -52,7 +53,7 @@ def default_tables(kernel: str = "poly6", h: float | None = None) -> Tables:
 
 
 def boundary_for(scene: Any, tables: Tables | None = None, *, h: float | None = None, kernel: str | None = None,
-                 threads: int | None = None) -> Boundary:
+                 threads: int | None = None, max_table_error: float = MAX_TABLE_ERROR) -> Boundary:
     """A :class:`Boundary` for ``scene``: the one-call entry of the Python API.
 
     ``tables``: baked tables (scene or generic); None picks the shipped generic tables for
@@ -60,7 +61,8 @@ def boundary_for(scene: Any, tables: Tables | None = None, *, h: float | None = 
     Tables for another kernel or h than the ones asked for are refused. With generic tables,
     particles near a vertex that is not an orthogonal corner or saddle take the exact path
     (docs/method.md §7): exact, slower there; scene tables make more of them table particles.
-    ``threads``: threads per call (default: numba's thread count).
+    ``threads``: threads per call (default: numba's thread count). ``max_table_error``: vertex
+    tables recording a larger max error are not used (the exact path serves their particles).
     """
     if h is not None:
         h = check_h(h)
@@ -79,4 +81,4 @@ def boundary_for(scene: Any, tables: Tables | None = None, *, h: float | None = 
     if h is not None and not np.isclose(h, float(tables.h), rtol=1e-9):
         raise SphprepError(f"the tables are set for h = {tables.h:g}, not h = {h:g}; use tables for "
                            f"the same h (tables.with_h or default_tables(kernel, h={h:g}))")
-    return Boundary(scene, tables, threads=threads)
+    return Boundary(scene, tables, threads=threads, max_table_error=max_table_error)

@@ -88,6 +88,16 @@ def test_json_summary_and_reference_error(scene_file, tmp_path):
     d = boundary_for(sc).diagnostics(x)
     assert s["paths"] == pytest.approx({name: float(np.mean(d["path"] == code))
                                         for code, name in ((0, "far"), (1, "table"), (2, "exact"))})
+    # no vertex table at all: the particles near the 8 corners take the exact path, and still count
+    # as near a boundary (the exact path reports no planes)
+    code, text = run("eval", path, src, "--json", "--reference", "--max-table-error", "0")
+    assert code == 0, text
+    s0 = json.loads(text)
+    assert s0["vertices_without_table"] == 8 and s["vertices_without_table"] == 0
+    assert s0["paths"]["exact"] > s["paths"]["exact"] and s0["near_boundary"] == near
+    assert s0["max_error"] < 1e-5
+    code, text = run("eval", path, src, "--max-table-error", "-1")
+    assert code == 2 and "max_table_error must be a number >= 0" in text and "Traceback" not in text
     assert sum(s["paths"].values()) == pytest.approx(1.0) and s["paths"]["table"] > 0.5
     assert s["vertices_without_table"] == 0
 

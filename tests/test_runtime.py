@@ -27,6 +27,7 @@ from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.algorithm import EXACT, FAR, TABLE
 from sphprep.runtime.boundary import Boundary, path_shares
 from sphprep.runtime.evaluate import gamma_into
+from sphprep.runtime.model import MAX_TABLE_ERROR
 from sphprep.tools.scenes import union_of_cubes
 
 H = 0.3
@@ -197,13 +198,27 @@ def scene_tables():
 @pytest.mark.parametrize("name", list(POLYHEDRAL))
 def test_polyhedral_scenes_with_scene_tables_take_the_table_path(scene_tables, name):
     sc, tables = scene_tables[name]
-    b = boundary_for(sc, tables)
-    assert b.vertices_without_table == 0
     pts = np.vstack([band_points(sc, H, 3000, seed=21), feature_points(sc)])
+    # every vertex table in use: the table path alone, at the shape tables' precision
+    b = Boundary(sc, tables, max_table_error=np.inf)
+    assert b.vertices_without_table == 0
     err, gerr, r = errors(b, sc, pts)
     assert err.max() <= 1e-4, pts[np.argmax(err)]
     assert gerr.max() <= 1e-3
     assert path_shares(r.diagnostics["path"])["table"] > 0.95
+    # the default leaves the vertex tables that record more than MAX_TABLE_ERROR to the exact path
+    # (the L's concave saddles, 1.0e-5 and 1.1e-5 at the default resolution)
+    rows = {row["name"]: row["max_error"] for row in tables.table_list()}
+    worse = [rows[k] > MAX_TABLE_ERROR for k in sorted(k for k in rows if k.startswith("vertices/"))]
+    shape = tables.scene_map["vertex_shape"]
+    b = boundary_for(sc, tables)
+    assert b.vertices_without_table == sum(worse[s] for s in shape if s >= 0)
+    err, gerr, r = errors(b, sc, pts)
+    assert err.max() <= 5e-6 and gerr.max() <= 2e-4
+    assert path_shares(r.diagnostics["path"])["table"] > (0.9 if any(worse) else 0.95)
+    assert Boundary(sc, tables, max_table_error=0.0).vertices_without_table == len(sc.vertex_position)
+    with pytest.raises(SphprepError, match="max_table_error"):
+        Boundary(sc, tables, max_table_error=-1.0)
 
 
 @pytest.mark.parametrize("name", ["box-container", "l-prism", "l-prism-container"])
@@ -291,7 +306,8 @@ def test_a_sharp_vertex_residual_is_added_only_where_the_surface_is_its_cone():
     mesh = trimesh.boolean.union(boxes, engine="manifold")
     h = 0.15 * float(np.ptp(mesh.vertices, axis=0).max())
     sc = prepare_mesh((mesh.vertices, mesh.faces), fluid="outside", h=h)
-    b = boundary_for(sc, bake_tables(h, scene=sc, progress=None))
+    tables = bake_tables(h, scene=sc, progress=None)
+    b = Boundary(sc, tables, max_table_error=np.inf)  # the sharp tables too (they record up to 1.9e-4)
     m = b.model
     v = int(np.argmax(m.vertex_reach))
     assert m.vertex_reach[v] > 2.5 * h and m.vertex_kind[v] != 0
@@ -301,6 +317,9 @@ def test_a_sharp_vertex_residual_is_added_only_where_the_surface_is_its_cone():
     err, _, r = errors(b, sc, pts, h)
     assert err.max() <= 1e-4, (pts[np.argmax(err)], err.max())
     assert (r.diagnostics["path"] == TABLE).sum() > 300
+    # by default that vertex's table is not used (it records more than 1e-5): exact there
+    err, _, r = errors(boundary_for(sc, tables), sc, pts, h)
+    assert err.max() <= 1e-5, (pts[np.argmax(err)], err.max())
 
 
 # ---- properties of the answer -------------------------------------------------------------------

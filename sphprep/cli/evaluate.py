@@ -17,6 +17,7 @@ from sphprep.facade import boundary_for
 from sphprep.h5io import check_writable
 from sphprep.prep.scene import load_scene
 from sphprep.runtime.boundary import path_shares
+from sphprep.runtime.model import MAX_TABLE_ERROR
 from sphprep.tables_file import load_tables
 from sphprep.tools import outofcore
 
@@ -94,6 +95,9 @@ def write_result(path: Path, gamma: np.ndarray, gradient: np.ndarray | None, for
 @click.option("--gradient", is_flag=True, help="Also compute d gamma / d x.")
 @click.option("--reference", "compare", is_flag=True,
               help="Also evaluate the exact per-triangle reference and print the error.")
+@click.option("--max-table-error", "max_table_error", type=float, default=MAX_TABLE_ERROR, show_default=True,
+              help="Vertex tables that record a larger max error are not used: the particles near those "
+                   "vertices take the exact path (0: use none).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON summary object on stdout.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--out-of-core", "out_of_core", is_flag=True,
@@ -106,19 +110,19 @@ def write_result(path: Path, gamma: np.ndarray, gradient: np.ndarray | None, for
                    "cluster of one worker process per core].")
 @click.option("--workers", type=int, default=None, metavar="N",
               help="With --out-of-core and no --scheduler: worker processes of the local cluster [default: one per core].")
-def command(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force,
-            out_of_core, chunk, scheduler, workers):
+def command(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, max_table_error,
+            as_json, force, out_of_core, chunk, scheduler, workers):
     """Evaluate gamma (fluid fraction of each particle's kernel support): Algorithm 1 on the tables,
     or the exact per-triangle integral where the tables cannot serve a particle."""
     if out_of_core or chunk is not None or scheduler is not None or workers is not None:
         return _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare,
-                            as_json, force, out_of_core, chunk, scheduler, workers)
+                            max_table_error, as_json, force, out_of_core, chunk, scheduler, workers)
     if output:
         check_writable(output, force)
     scene = load_scene(scene_file)
     tables = load_tables(tables_file) if tables_file else None
     x = read_particles(particles, dataset)
-    boundary = boundary_for(scene, tables, h=h, kernel=kernel)
+    boundary = boundary_for(scene, tables, h=h, kernel=kernel, max_table_error=max_table_error)
     progress = Progress("eval")
     # the first call compiles the runtime (numba; cached on disk afterwards): timed on its own
     t0 = time.perf_counter()
@@ -134,7 +138,8 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
         "count": int(len(x)),
         "gamma_min": float(result.gamma.min()) if len(x) else None,
         "gamma_max": float(result.gamma.max()) if len(x) else None,
-        "near_boundary": int(np.count_nonzero(diag["planes"] > 0)),
+        # the exact path counts no planes: a particle is near when it did not take the far path
+        "near_boundary": int(np.count_nonzero(diag["path"] != 0)),
         "inside_solid": int(np.count_nonzero(diag["inside"])),
         "paths": path_shares(diag["path"]),
         "seconds": seconds,
@@ -173,8 +178,8 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
         click.echo(f"wrote {output}")
 
 
-def _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, as_json, force,
-                 out_of_core, chunk, scheduler, workers):
+def _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare, max_table_error,
+                 as_json, force, out_of_core, chunk, scheduler, workers):
     """``sphprep eval --out-of-core``: :func:`sphprep.tools.outofcore.evaluate_file` on a dask cluster."""
     if not out_of_core:
         raise SphprepError("--chunk, --scheduler and --workers need --out-of-core")
@@ -190,7 +195,7 @@ def _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output,
     outofcore.open_positions(particles, dataset)  # refuse an unreadable particle file before starting a cluster
     scene = load_scene(scene_file)
     tables = load_tables(tables_file) if tables_file else None
-    boundary = boundary_for(scene, tables, h=h, kernel=kernel)
+    boundary = boundary_for(scene, tables, h=h, kernel=kernel, max_table_error=max_table_error)
     summary = outofcore.evaluate_file(boundary, particles, output, chunk=chunk or outofcore.CHUNK, address=scheduler,
                                       gradient=gradient, progress=True, dataset=dataset, force=force,
                                       n_workers=workers)

@@ -18,7 +18,7 @@ from ..scene_file import read_scene
 from ..tables_file import Tables, check_compatible, load_tables
 from .algorithm import EXACT, FAR, TABLE
 from .evaluate import evaluate_into
-from .model import Model, build_model
+from .model import MAX_TABLE_ERROR, Model, build_model
 
 #: particles per call into the compiled loop: bounds the float64 copy of float32 input and the
 #: diagnostics, and sets the granularity of progress reports
@@ -55,9 +55,12 @@ class Boundary:
     ``Boundary(scene, tables)``: a scene (``sphprep.load_scene`` result, or a scene file path) and
     tables (``sphprep.load_tables`` result, or a tables file path) for the same kernel and h.
     ``threads``: threads per call (default: numba's thread count, ``NUMBA_NUM_THREADS``).
+    ``max_table_error``: vertex residual tables that record a larger max error are not used; the
+    particles near those vertices take the exact path (default 1e-5; 0 uses none of them).
     """
 
-    def __init__(self, scene: Any, tables: Tables | str | os.PathLike, *, threads: int | None = None):
+    def __init__(self, scene: Any, tables: Tables | str | os.PathLike, *, threads: int | None = None,
+                 max_table_error: float = MAX_TABLE_ERROR):
         if isinstance(scene, (str, os.PathLike)):
             scene = read_scene(scene)
         if isinstance(tables, (str, os.PathLike)):
@@ -68,7 +71,9 @@ class Boundary:
         self.h = float(tables.h)
         self.kernel = str(tables.kernel)
         self.threads = int(threads) if threads else None
-        self.model: Model = build_model(scene, tables)
+        if not (isinstance(max_table_error, (int, float, np.floating)) and max_table_error >= 0):
+            raise SphprepError(f"max_table_error must be a number >= 0, got {max_table_error!r}")
+        self.model: Model = build_model(scene, tables, float(max_table_error))
         self._model_tuple = tuple(self.model)
         self._rotation = np.eye(3)
         self._translation = np.zeros(3)

@@ -29,6 +29,13 @@ REACH_MIN = 1.5
 #: |n_i . n_j| tolerance for calling a trihedral vertex orthogonal (generic octant table)
 ORTHOGONAL_TOL = 1e-6
 
+#: a vertex residual table whose recorded max error (its validation against exact blocks, the
+#: tables file's ``max_error``) exceeds this is not used: particles near that vertex take the exact
+#: path. Scene bakes at the default resolution record 3e-6 for an orthogonal corner and up to
+#: 1.8e-4 for the sharpest CAD vertices, where the exact path costs little more (``Boundary``'s
+#: ``max_table_error`` sets it per model)
+MAX_TABLE_ERROR = 1e-5
+
 #: the exact path is taken when the table path's estimated cost exceeds this many units (~10 ns) per
 #: triangle within h (algorithm.evaluate_block); 0 disables the choice by cost
 EXACT_COST = 30.0
@@ -207,8 +214,9 @@ def _reach_without_table(rays: np.ndarray, h: float) -> float:
     return max(REACH_MIN, 1.05 / max(math.sin(0.5 * alpha), 1e-3)) * h
 
 
-def build_model(scene: Any, tables: Any) -> Model:
-    """The runtime model of ``scene`` with ``tables`` (already checked to belong together)."""
+def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERROR) -> Model:
+    """The runtime model of ``scene`` with ``tables`` (already checked to belong together); vertex
+    tables that record a max error above ``max_table_error`` are left unused (exact path there)."""
     h = float(tables.h)
     kernel = str(tables.kernel)
     if kernel not in KERNEL_IDS:
@@ -269,10 +277,11 @@ def build_model(scene: Any, tables: Any) -> Model:
         shape = _i8(smap["vertex_shape"])
         support = _f8(smap["vertex_support"])
         rotation = _f8(smap["vertex_rotation"], (-1, 3, 3))
-        has = (shape >= 0) & (support > 0)
+        good = np.array([e.max_error <= max_table_error for e in shape_entries] + [False])  # NaN: not good
+        has = (shape >= 0) & (support > 0) & good[shape]
         kind[has] = SHAPE
         reach[has] = support[has] * h
-    elif "octant" in ent and n_vertices:
+    elif "octant" in ent and n_vertices and ent["octant"].max_error <= max_table_error:
         attrs = ent["octant"].attrs
         support = {1: attrs["support_corner"], 7: attrs["support_corner"],
                    3: attrs["support_saddle"], 5: attrs["support_saddle"]}
