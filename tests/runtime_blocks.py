@@ -13,7 +13,9 @@ from sphprep.runtime.model import build_model
 
 
 def model_of(scene, tables):
-    return build_model(scene, tables)
+    """Every vertex table in use, whatever its recorded error: these tests check the table blocks
+    themselves, often on coarse tables (the runtime's default leaves tables above 1e-5 unused)."""
+    return build_model(scene, tables, max_table_error=float("inf"))
 
 
 def fields(block, model, n_query: int, **override) -> tuple:
