@@ -168,6 +168,47 @@ def facet_deviation(vertices, faces, face_facet, facet_normal, facet_offset) -> 
     return out
 
 
+#: |n_i . n_j| tolerance for calling a trihedral vertex orthogonal: the baker serves such vertices,
+#: and the runtime looks them up, from the octant table (docs/method.md §3)
+ORTHOGONAL_TOL = 1e-6
+
+
+def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:
+    """Solid octants (8,) bool of an orthogonal trihedral vertex, indexed 4 (s_0<0) + 2 (s_1<0) + (s_2<0)
+    for the octant {sign(n_k . x) = s_k}, or None if the vertex is not one.
+
+    The quadrant of plane k bounding an octant either lies on facet k (then the octant is solid
+    exactly when it is behind n_k) or not (then it joins the octant across plane k)."""
+    if len(normals) != 3 or np.max(np.abs(normals @ normals.T - np.eye(3))) > tol:
+        return None
+    signs = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o in range(8)], dtype=np.float64)
+    parent = list(range(8))
+
+    def find(o):
+        while parent[o] != o:
+            o = parent[o]
+        return o
+
+    fixed = []
+    for o in range(8):
+        for k in range(3):
+            w = sum(signs[o, j] * normals[j] for j in range(3) if j != k)
+            r0, r1, n = rays[k], rays[(k + 1) % 3], normals[k]
+            span = np.arctan2(n @ np.cross(r0, r1), r0 @ r1) % (2 * np.pi) or 2 * np.pi
+            ang = np.arctan2(n @ np.cross(r0, w), r0 @ w) % (2 * np.pi)
+            if 0.0 < ang < span:
+                fixed.append((o, signs[o, k] < 0))
+            else:
+                parent[find(o)] = find(o ^ (1 << (2 - k)))
+    label: dict[int, bool] = {}
+    for o, solid in fixed:
+        if label.setdefault(find(o), solid) != solid:
+            return None
+    if any(find(o) not in label for o in range(8)):
+        return None
+    return np.array([label[find(o)] for o in range(8)], dtype=bool)
+
+
 def write_scene(path: str | os.PathLike, scene: SceneData, force: bool = False) -> Path:
     """Write a scene file atomically (temporary file, then rename); refuse to overwrite without ``force``."""
     path = Path(path)

@@ -290,6 +290,8 @@ def _load(f, path: Path) -> Tables:
     for group in ("edges", "vertices"):
         if group in f:
             names += [f"{group}/{k}" for k in sorted(f[group].keys()) if "of" not in f[group][k].attrs]
+    if scope == "scene" and "octant" in f:  # a scene with orthogonal vertices (baked after the shapes)
+        names.append("octant")
     for name in names:
         tables.entries[name] = _read_entry(f, name, path)
     tables.entries["plane"].extra["slope"] = _read_checked(f, "plane_slope", path)

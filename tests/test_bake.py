@@ -170,13 +170,26 @@ def _scene_bake(mesh, fluid="outside", tol=None, **kw):
     return sc, bake.bake_tables(H, kernel="poly6", scene=sc, resolution=SMALL, validation=300, tol=tol)
 
 
-def test_box_needs_one_beta_and_one_vertex_shape():
+def test_box_needs_one_beta_and_the_octant_table():
     sc, t = _scene_bake(meshgen.box())
     info = t.info["scene"]
     assert info["edge_betas_deg"] == pytest.approx([90.0]) and info["vertex_shapes"] == 1
-    assert [k for k in t.entries if k != "plane"] == ["edges/slice_000", "vertices/shape_000"]
-    assert np.all(t.scene_map["vertex_shape"] == 0) and np.all(t.scene_map["edge_slice"] == 0)
-    assert t.entries["vertices/shape_000"].attrs["vertices"] == 8
+    # box corners are orthogonal: the octant table serves them (finer than a shape table), no shape table
+    assert sorted(k for k in t.entries if k != "plane") == ["edges/slice_000", "octant"]
+    assert info["vertices_octant"] == 8 and info["vertex_shapes_tabulated"] == 0
+    assert np.all(t.scene_map["vertex_shape"] == -1) and np.all(t.scene_map["edge_slice"] == 0)
+    assert any("the octant table serves them" in n for n in t.left_out)
+    _check_scene_blocks(sc, t)
+
+
+def test_hex_prism_needs_two_betas_and_one_vertex_shape():
+    sc, t = _scene_bake(meshgen.prism([(np.cos(a), np.sin(a)) for a in np.arange(6) * np.pi / 3]))
+    info = t.info["scene"]
+    assert info["edge_betas_deg"] == pytest.approx([90.0, 120.0]) and info["vertex_shapes"] == 1
+    assert [k for k in t.entries if k.startswith("vertices/")] == ["vertices/shape_000"]
+    assert "octant" not in t.entries and info["vertices_octant"] == 0
+    assert np.all(t.scene_map["vertex_shape"] == 0)
+    assert t.entries["vertices/shape_000"].attrs["vertices"] == 12
     # every vertex's rotation is proper and maps its cone onto the shared shape's
     rot = t.scene_map["vertex_rotation"]
     assert np.allclose(np.linalg.det(rot), 1.0) and np.allclose(rot @ rot.transpose(0, 2, 1), np.eye(3))
@@ -187,8 +200,9 @@ def test_l_prism_tri_prism_and_leave_out_reports():
     sc, t = _scene_bake(meshgen.l_prism(), fluid="inside")
     assert t.info["scene"]["edge_betas_deg"] == pytest.approx([90.0])
     assert t.info["scene"]["vertex_shapes"] == 2  # box-like corners and the two saddles
-    radii = sorted(t.entries[k].attrs["radius"] for k in t.entries if k.startswith("vertices/"))
-    assert radii[0] == pytest.approx(1.01) and np.sqrt(2) < radii[1] <= 1.45
+    assert t.info["scene"]["vertices_octant"] == 12 and not any(k.startswith("vertices/") for k in t.entries)
+    octant = t.entries["octant"].attrs  # both served by the octant table, each with its own support
+    assert octant["support_corner"] == pytest.approx(1.01) and np.sqrt(2) < octant["support_saddle"] <= 1.45
     _check_scene_blocks(sc, t)
     sc, t = _scene_bake(meshgen.triangle_prism(30.0))
     # isosceles apex 30 deg, base angles 75 deg, caps at 90 deg: three slices, exact at their beta
@@ -293,5 +307,7 @@ def _check_scene_blocks(sc, tables):
         rad * np.cbrt(rng.uniform(0, 1, 500)))[:, None]
     v, g = rb.cone(model, vid, pts)
     ve, ge = ex.cone(vid, pts)
-    worst = max(tables.entries[k].max_error for k in tables.entries if k.startswith("vertices/"))
-    assert np.max(np.abs(v - ve)) <= 1.5 * worst
+    # a shape is one lookup; an orthogonal vertex sums up to three octant lookups (as in the generic test)
+    bound = max([1.5 * tables.entries[k].max_error for k in tables.entries if k.startswith("vertices/")]
+                + ([4 * tables.entries["octant"].max_error] if "octant" in tables.entries else []))
+    assert np.max(np.abs(v - ve)) <= bound

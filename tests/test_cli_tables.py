@@ -63,7 +63,10 @@ def test_scene_json_reports_betas_shapes_and_the_scene_file_hash(tmp_path):
     sc = report["scene"]
     assert np.allclose(sc["edge_betas_deg"], [90.0]) and sc["vertex_shapes"] == 2 and sc["vertices_left_out"] == 0
     assert sc["sha256"] == sha256_file(scene_path)
-    assert [t["kind"] for t in report["tables"]] == ["plane", "edge", "vertex", "vertex"]
+    # the L's corners and saddles are orthogonal: one octant table serves both shapes
+    assert sc["vertices_octant"] == 12
+    assert [(t["name"], t["kind"]) for t in report["tables"]] == [("plane", "plane"), ("edges/slice_000", "edge"),
+                                                                  ("octant", "vertex")]
     assert load_tables(out).scene_sha256 == sha256_file(scene_path)
 
 

@@ -171,7 +171,7 @@ def test_an_edited_attribute_is_refused_by_the_checksum(files, tmp_path):
     (lambda f: f["edges/slice_000"].attrs.__setitem__("beta", 0.0), "outside \\(0, pi\\)"),
     (lambda f: f["edges/slice_000"].attrs.__setitem__("grid_step", np.array([0.1, -0.1])), "non-positive grid step"),
     (lambda f: f["edges/slice_000"].attrs.__setitem__("domain_hi", np.array([1.0, 50.0])), "domain outside"),
-    (lambda f: f["vertices/shape_000"].attrs.__setitem__("radius", float("nan")), "not a positive radius"),
+    (lambda f: f["octant"].attrs.__setitem__("support_saddle", float("nan")), "not a positive radius"),
     (lambda f: f.attrs.__setitem__("h", float("inf")), "support radius h must be a positive length"),
     (lambda f: f.attrs.__setitem__("tol", -1.0), "tol"),
     (lambda f: f["edges/slice_000"].attrs.__setitem__("max_error", -3.0), "max_error"),

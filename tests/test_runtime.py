@@ -28,6 +28,7 @@ from sphprep.runtime.algorithm import EXACT, FAR, TABLE
 from sphprep.runtime.boundary import Boundary, path_shares
 from sphprep.runtime.evaluate import gamma_into
 from sphprep.runtime.model import MAX_TABLE_ERROR
+from sphprep.runtime.table_blocks import OCTANT
 from sphprep.tools.scenes import union_of_cubes
 
 H = 0.3
@@ -216,6 +217,11 @@ def test_polyhedral_scenes_with_scene_tables_take_the_table_path(scene_tables, n
     err, gerr, r = errors(b, sc, pts)
     assert err.max() <= 5e-6 and gerr.max() <= 2e-4
     assert path_shares(r.diagnostics["path"])["table"] > (0.9 if any(worse) else 0.95)
+    if name != "hex-prism":
+        # box corners and L saddles: the scene tables' octant table, at generic-table precision
+        # (5.0e-7 and 4.7e-7; with shape tables, at c01dbb5, 2.7e-6 and 1.1e-5)
+        assert "octant" in tables.entries and np.all(b.model.vertex_kind == OCTANT)
+        assert err.max() <= 1e-6 and gerr.max() <= 1e-4
     assert Boundary(sc, tables, max_table_error=0.0).vertices_without_table == len(sc.vertex_position)
     with pytest.raises(SphprepError, match="max_table_error"):
         Boundary(sc, tables, max_table_error=-1.0)

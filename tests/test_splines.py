@@ -21,7 +21,7 @@ from sphprep.exact.integrals import S1, S2, dS1
 from sphprep.facade import default_tables
 from sphprep.geometry import wedge_coords, wedge_distances
 from sphprep.prep.scene import prepare_mesh
-from sphprep.runtime.model import orthogonal_octants
+from sphprep.scene_file import orthogonal_octants
 from sphprep.runtime.splines import bspline2, bspline3, hermite
 from sphprep.runtime.table_blocks import OCTANT
 

@@ -38,9 +38,17 @@ def box_tables(box_scene):
     return bake.bake_tables(0.25, kernel="poly6", scene=box_scene, resolution=SMALL, validation=200)
 
 
-def test_round_trip_keeps_values_grids_errors_and_maps(tmp_path, generic_small, box_tables):
-    for tables in (generic_small, box_tables):
-        path = tables.save(tmp_path / f"{tables.scope}.h5")
+@pytest.fixture(scope="module")
+def prism_tables():
+    """Scene tables with vertex shape tables (a triangle prism's vertices are not orthogonal)."""
+    sc = prepare_mesh(meshgen.triangle_prism(30.0), fluid="outside", h=0.25)
+    return bake.bake_tables(0.25, kernel="poly6", scene=sc, resolution=SMALL, validation=200)
+
+
+def test_round_trip_keeps_values_grids_errors_and_maps(tmp_path, generic_small, box_tables, prism_tables):
+    assert "octant" in box_tables.entries and "vertices/shape_000" in prism_tables.entries
+    for k, tables in enumerate((generic_small, box_tables, prism_tables)):
+        path = tables.save(tmp_path / f"{tables.scope}{k}.h5")
         back = load_tables(path)
         assert (back.kernel, back.h, back.scope) == (tables.kernel, tables.h, tables.scope)
         assert list(back.entries) == list(tables.entries)
@@ -140,10 +148,12 @@ def test_no_overwrite_without_force(tmp_path, generic_small):
     assert load_tables(path).kernel == "poly6"
 
 
-def test_describe_lists_tables_and_errors(tmp_path, box_tables):
+def test_describe_lists_tables_and_errors(tmp_path, box_tables, prism_tables):
     text = describe(box_tables.save(tmp_path / "box.h5"))
-    assert "scene" in text and "edges/slice_000" in text and "vertices/shape_000" in text
-    assert f"{box_tables.entries['vertices/shape_000'].max_error:.2e}" in text
+    assert "scene" in text and "edges/slice_000" in text and "octant" in text
+    assert f"{box_tables.entries['octant'].max_error:.2e}" in text and "the octant table serves them" in text
+    text = describe(prism_tables.save(tmp_path / "prism.h5"))
+    assert "vertices/shape_000" in text and f"{prism_tables.entries['vertices/shape_000'].max_error:.2e}" in text
 
 
 def test_kernel_h_and_scene_mismatches_are_detected_when_combined(box_scene, box_tables, generic_small):

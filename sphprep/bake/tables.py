@@ -43,6 +43,7 @@ from sphprep.exact.kernels import get as get_kernel
 from sphprep.geometry import cone_problem, vertex_cones, wedge_distances
 from sphprep.h5io import sha256_file
 from sphprep.prep.scene import load_scene
+from sphprep.scene_file import orthogonal_octants
 from sphprep.tables_file import TableEntry, Tables
 
 #: ghost nodes beyond each end of every 2D/3D table axis (B-spline stencil plus prefilter margin)
@@ -771,11 +772,8 @@ def orthogonal_supports(kernel: str, progress: Progress | None = None) -> tuple[
     return dict(supports), dict(extents)
 
 
-def _bake_generic(ctx, tables, plane, res, tol, notes):
-    tables.scope = "generic"
-    edge, res["edge"] = _to_tol("edge", tuple(res["edge"]), lambda r: bake_generic_edge(ctx, plane, r), ctx, tol,
-                                notes)
-    tables.entries["edge"] = edge
+def _bake_octant_table(ctx, tables, res, tol, notes):
+    """The octant table (every orthogonal trihedral vertex, docs/method.md §3) into ``tables``."""
     supports, extents = orthogonal_supports(ctx.kernel, ctx.progress)
     # corners (1 or 7 solid octants) and saddles (3 or 5) get their own measured support
     corner = max(supports["convex corner"], supports["concave corner"])
@@ -784,6 +782,14 @@ def _bake_generic(ctx, tables, plane, res, tol, notes):
                                     tol, notes)
     octant.attrs["residual_extent"] = {k: round(v, 4) for k, v in extents.items()}
     tables.entries["octant"] = octant
+
+
+def _bake_generic(ctx, tables, plane, res, tol, notes):
+    tables.scope = "generic"
+    edge, res["edge"] = _to_tol("edge", tuple(res["edge"]), lambda r: bake_generic_edge(ctx, plane, r), ctx, tol,
+                                notes)
+    tables.entries["edge"] = edge
+    _bake_octant_table(ctx, tables, res, tol, notes)
     notes.append("vertex residuals for non-orthogonal vertices: generic tables carry only orthogonal trihedral "
                  "vertices (box corners, L/step saddles); bake with --scene for the others")
 
@@ -834,8 +840,15 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         floor = tol if tol is not None else LEAVE_OUT_FLOOR
         kept = []
         left = 0
+        orthogonal = 0
         for k, (rays, normals, first) in enumerate(reps):
             members = int(np.sum(shape_of == k))
+            solid = orthogonal_octants(rays, normals)
+            if solid is not None and int(solid.sum()) in (1, 3, 5, 7):
+                # a box corner or saddle: the octant table serves it, finer than a shape table at the
+                # same bake time (5e-7 against 3e-6 to 1.2e-5 at the default resolutions)
+                orthogonal += members
+                continue
             problem = cone_problem(rays, normals)
             if problem is not None:
                 left += members
@@ -876,7 +889,11 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
             shapes, res["vertex"] = _to_tol("vertex", res["vertex"], build, ctx, tol, notes)
             for e in shapes:
                 tables.entries[e.name] = e
-        shape_info = [len(reps), left]
+        if orthogonal:
+            _bake_octant_table(ctx, tables, res, tol, notes)
+            notes.append(f"vertex shape tables for {orthogonal} orthogonal vertices (box corners, L/step saddles): "
+                         "not needed, the octant table serves them")
+        shape_info = [len(reps), left, orthogonal]
     tables.scene_map = {"edge_slice": edge_slice, "vertex_shape": vertex_shape, "vertex_rotation": rotation,
                         "vertex_support": vertex_support}
     tables.info["scene"] = {
@@ -884,6 +901,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         "vertex_shapes": int(shape_info[0]) if shape_info else 0,
         "vertex_shapes_tabulated": int(sum(k.startswith("vertices/") for k in tables.entries)),
         "vertices_left_out": int(shape_info[1]) if shape_info else 0,
+        "vertices_octant": int(shape_info[2]) if shape_info else 0,
         "beta_tol": beta_tol, "shape_tol": shape_tol,
         "grouping_budget": derived["budget"], "slope_bound": derived["slope_bound"],
         "max_beta_offset": beta_dev,

@@ -56,6 +56,7 @@ def report(tables, output: Path | None, seconds: float) -> dict:
             "vertex_shapes": int(sc.get("vertex_shapes", 0)),
             "vertex_shapes_tabulated": int(sc.get("vertex_shapes_tabulated", 0)),
             "vertices_left_out": int(sc.get("vertices_left_out", 0)),
+            "vertices_octant": int(sc.get("vertices_octant", 0)),
             **{k: _finite(sc[k]) for k in ("beta_tol", "shape_tol", "grouping_budget", "max_beta_offset",
                                            "grouping_error_bound") if k in sc},
             "fingerprint": tables.scene_fingerprint,

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import SphprepError
-from ..scene_file import PLANAR_TOL, facet_deviation
+from ..scene_file import PLANAR_TOL, facet_deviation, orthogonal_octants
 from .table_blocks import NO_TABLE, OCTANT, SHAPE
 from .bvh import BVH, build_bvh, triangle_boxes
 from .exact_path import KERNEL_IDS
@@ -25,9 +25,6 @@ from .farfield import FAR_FLUID, FAR_SOLID, far_field
 #: a vertex without a residual table sends particles within this radius (units of h, at least) to the
 #: exact path; sharper cones reach farther (see :func:`_reach_without_table`)
 REACH_MIN = 1.5
-
-#: |n_i . n_j| tolerance for calling a trihedral vertex orthogonal (generic octant table)
-ORTHOGONAL_TOL = 1e-6
 
 #: a vertex residual table whose recorded max error (its validation against exact blocks, the
 #: tables file's ``max_error``) exceeds this is not used: particles near that vertex take the exact
@@ -163,42 +160,6 @@ def _stack_entries(entries, ndim: int):
             _f8(1.0 / np.stack([e.grid_step for e in entries])))
 
 
-def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:
-    """Solid octants (8,) bool of an orthogonal trihedral vertex, indexed 4 (s_0<0) + 2 (s_1<0) + (s_2<0)
-    for the octant {sign(n_k . x) = s_k}, or None if the vertex is not one.
-
-    The quadrant of plane k bounding an octant either lies on facet k (then the octant is solid
-    exactly when it is behind n_k) or not (then it joins the octant across plane k)."""
-    if len(normals) != 3 or np.max(np.abs(normals @ normals.T - np.eye(3))) > tol:
-        return None
-    signs = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o in range(8)], dtype=np.float64)
-    parent = list(range(8))
-
-    def find(o):
-        while parent[o] != o:
-            o = parent[o]
-        return o
-
-    fixed = []
-    for o in range(8):
-        for k in range(3):
-            w = sum(signs[o, j] * normals[j] for j in range(3) if j != k)
-            r0, r1, n = rays[k], rays[(k + 1) % 3], normals[k]
-            span = np.arctan2(n @ np.cross(r0, r1), r0 @ r1) % (2 * np.pi) or 2 * np.pi
-            ang = np.arctan2(n @ np.cross(r0, w), r0 @ w) % (2 * np.pi)
-            if 0.0 < ang < span:
-                fixed.append((o, signs[o, k] < 0))
-            else:
-                parent[find(o)] = find(o ^ (1 << (2 - k)))
-    label: dict[int, bool] = {}
-    for o, solid in fixed:
-        if label.setdefault(find(o), solid) != solid:
-            return None
-    if any(find(o) not in label for o in range(8)):
-        return None
-    return np.array([label[find(o)] for o in range(8)], dtype=bool)
-
-
 def _reach_without_table(rays: np.ndarray, h: float) -> float:
     """Radius around a vertex without a table within which its cone can matter.
 
@@ -276,16 +237,18 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
         smap = tables.scene_map
         shape = _i8(smap["vertex_shape"])
         support = _f8(smap["vertex_support"])
-        rotation = _f8(smap["vertex_rotation"], (-1, 3, 3))
+        rotation = _f8(smap["vertex_rotation"], (-1, 3, 3)).copy()  # octant vertices overwrite theirs
         good = np.array([e.max_error <= max_table_error for e in shape_entries] + [False])  # NaN: not good
         has = (shape >= 0) & (support > 0) & good[shape]
         kind[has] = SHAPE
         reach[has] = support[has] * h
-    elif "octant" in ent and n_vertices and ent["octant"].max_error <= max_table_error:
+    # orthogonal vertices still without a table: the octant table (generic tables, and scene tables
+    # whose scene has such vertices)
+    if "octant" in ent and n_vertices and ent["octant"].max_error <= max_table_error:
         attrs = ent["octant"].attrs
         support = {1: attrs["support_corner"], 7: attrs["support_corner"],
                    3: attrs["support_saddle"], 5: attrs["support_saddle"]}
-        for s in range(n_vertices):
+        for s in np.flatnonzero(kind == NO_TABLE):
             sl = slice(offs[s], offs[s + 1])
             solid = orthogonal_octants(rays[sl], fn[vfac[sl]])
             if solid is None or int(solid.sum()) not in support:
