@@ -97,7 +97,7 @@ def test_json_summary_and_reference_error(scene_file, tmp_path):
     assert s0["paths"]["exact"] > s["paths"]["exact"] and s0["near_boundary"] == near
     assert s0["max_error"] < 1e-5
     code, text = run("eval", path, src, "--max-table-error", "-1")
-    assert code == 2 and "max_table_error must be a number >= 0" in text and "Traceback" not in text
+    assert code == 2 and "--max-table-error must be a number >= 0" in text and "Traceback" not in text
     assert sum(s["paths"].values()) == pytest.approx(1.0) and s["paths"]["table"] > 0.5
     assert s["vertices_without_table"] == 0
 

@@ -114,6 +114,8 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
             as_json, force, out_of_core, chunk, scheduler, workers):
     """Evaluate gamma (fluid fraction of each particle's kernel support): Algorithm 1 on the tables,
     or the exact per-triangle integral where the tables cannot serve a particle."""
+    if not max_table_error >= 0:
+        raise SphprepError(f"--max-table-error must be a number >= 0 (0: no vertex tables), got {max_table_error}")
     if out_of_core or chunk is not None or scheduler is not None or workers is not None:
         return _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare,
                             max_table_error, as_json, force, out_of_core, chunk, scheduler, workers)
