@@ -16,6 +16,7 @@ from sphprep.exact import reference
 from sphprep.facade import boundary_for
 from sphprep.h5io import check_writable
 from sphprep.prep.scene import load_scene
+from sphprep.runtime.algorithm import FAR
 from sphprep.runtime.boundary import path_shares
 from sphprep.runtime.model import MAX_TABLE_ERROR
 from sphprep.tables_file import load_tables
@@ -141,7 +142,7 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
         "gamma_min": float(result.gamma.min()) if len(x) else None,
         "gamma_max": float(result.gamma.max()) if len(x) else None,
         # the exact path counts no planes: a particle is near when it did not take the far path
-        "near_boundary": int(np.count_nonzero(diag["path"] != 0)),
+        "near_boundary": int(np.count_nonzero(diag["path"] != FAR)),
         "inside_solid": int(np.count_nonzero(diag["inside"])),
         "paths": path_shares(diag["path"]),
         "seconds": seconds,

@@ -567,31 +567,34 @@ def _split_across_caps(v: np.ndarray, f: np.ndarray, degenerate: np.ndarray,
     reads as open. Caps are what a float32 STL makes of thin slivers far from the origin (the 7/8
     cube of ../shared moved 400 units away). Faces with a repeated vertex need nothing: their
     neighbours already share the remaining edge. Returns (faces, number of splits)."""
-    caps = list(np.flatnonzero(cap))
-    if not caps:
-        return f[~degenerate], 0
     kept = f[~degenerate]
+    caps = np.flatnonzero(cap).tolist()
+    if not caps:
+        return kept, 0
     faces = kept.tolist()
+    n_v = len(v)
+
+    def key(x, y):  # an undirected edge as one integer
+        return min(x, y) * n_v + max(x, y)
+
     # the owners of the caps' own edges only (a split makes no other edge a cap's): no Python loop
     # over the whole mesh
-    n_v = int(f.max()) + 1
-    relevant = {min(x, y) * n_v + max(x, y) for c in caps for x, y in zip(f[c].tolist(), f[c][[1, 2, 0]].tolist())}
-    owners: dict[int, set[int]] = {key: set() for key in relevant}
+    owners: dict[int, set[int]] = {key(x, y): set() for c in caps
+                                   for x, y in zip(f[c].tolist(), f[c][[1, 2, 0]].tolist())}
 
     def add(k):
         t = faces[k]
         for i in range(3):
-            key = min(t[i], t[i - 1]) * n_v + max(t[i], t[i - 1])
-            if key in owners:
-                owners[key].add(k)
+            if (e := key(t[i], t[i - 1])) in owners:
+                owners[e].add(k)
 
     def drop(k):
         t = faces[k]
         for i in range(3):
-            owners.get(min(t[i], t[i - 1]) * n_v + max(t[i], t[i - 1]), set()).discard(k)
+            owners.get(key(t[i], t[i - 1]), set()).discard(k)
 
-    edge_keys = np.sort(np.stack([kept, kept[:, [1, 2, 0]]], axis=2), axis=2).astype(np.int64)
-    touching = np.isin(edge_keys[..., 0] * n_v + edge_keys[..., 1], np.fromiter(relevant, np.int64)).any(axis=1)
+    ends = np.sort(np.stack([kept, kept[:, [1, 2, 0]]], axis=2), axis=2).astype(np.int64)
+    touching = np.isin(ends[..., 0] * n_v + ends[..., 1], np.fromiter(owners, np.int64)).any(axis=1)
     for k in np.flatnonzero(touching).tolist():
         add(k)
     splits = 0
@@ -602,10 +605,10 @@ def _split_across_caps(v: np.ndarray, f: np.ndarray, degenerate: np.ndarray,
             tri = v[f[c]]
             m = int(np.argmax(np.linalg.norm(tri[[1, 2, 0]] - tri[[2, 0, 1]], axis=1)))  # opposite the long edge
             a, b, mid = int(f[c][(m + 1) % 3]), int(f[c][(m + 2) % 3]), int(f[c][m])
-            across = owners[min(a, b) * n_v + max(a, b)]
+            across = owners[key(a, b)]
             # a T-junction: ab has one face left, am and mb one each on the other side. Otherwise the
             # cap was an extra face (a dirty mesh), and removing it is all there is to do
-            beside = [owners[min(a, mid) * n_v + max(a, mid)], owners[min(mid, b) * n_v + max(mid, b)]]
+            beside = [owners[key(a, mid)], owners[key(mid, b)]]
             if len(across) != 1 or any(len(o) != 1 or o == across for o in beside):
                 waiting.append(c)
                 continue
