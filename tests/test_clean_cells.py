@@ -19,7 +19,8 @@ from sphprep.facade import default_tables
 from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.algorithm import EXACT
 from sphprep.runtime.boundary import Boundary
-from sphprep.runtime.clean_cells import CONE, NOT_CLEAN, PLANE, WEDGE
+from sphprep.runtime.clean_cells import CONE, NOT_CLEAN, PLANE, WEDGE, _cone_side
+from sphprep.runtime.distance import cone_features
 from sphprep.runtime.farfield import cell_of, near_rank
 
 H = 0.3
@@ -131,3 +132,50 @@ def test_cells_of_a_box():
     m = Boundary(plate, default_tables("poly6", h=h), threads=1).model
     over = np.c_[np.random.default_rng(0).uniform(0.2, 0.8, (200, 2)), np.linspace(-0.9 * h, 0.9 * h, 200)]
     assert not (_cell_kinds(m, over) == PLANE).any()
+
+
+@numba.njit
+def _cone_sides(m_offsets, m_position, m_facet_normal, m_facets, m_rays, m_reflex, m_angle, s, pts):
+    # cone_features and _cone_side are compiled-only pieces
+    n = m_offsets[s + 1] - m_offsets[s]
+    c_d, c_sec, c_ray = np.empty(n), np.empty(n), np.empty(n)
+    sides = np.empty(len(pts), np.bool_)
+    tie_ok = True
+    for p in range(len(pts)):
+        x0, x1, x2 = pts[p, 0], pts[p, 1], pts[p, 2]
+        cone_features(m_offsets, m_position, m_facet_normal, m_facets, m_rays, m_reflex, s, x0, x1, x2, c_d, c_sec,
+                      c_ray)
+        for k in range(n):
+            k1 = k + 1 if k + 1 < n else 0
+            # off its interior, a sector's distance is its nearer ray's, bitwise (the side test's tie)
+            if c_sec[k] != c_d[k] * c_d[k] and c_sec[k] != min(c_ray[k], c_ray[k1]):
+                tie_ok = False
+        sides[p] = _cone_side(m_offsets, m_position, m_rays, m_facets, m_angle, m_facet_normal, s, x0, x1, x2, c_d,
+                              c_sec, c_ray)
+    return sides, tie_ok
+
+
+@pytest.mark.parametrize("height", [3.0, 8.0])
+def test_the_cone_side_above_a_sharp_apex_is_the_solid_side(height):
+    """Above the apex of a sharp pyramid the nearest point is the apex (or a ray next to it), and
+    every sector's plane passes above x: the side must come from the apex's or the ray's normals,
+    never from a sector whose distance only ties the ray's. Truth: the pyramid is convex, so x is
+    inside exactly when it lies behind every face's plane."""
+    V, F = meshgen.pyramid(half_base=1.0, height=height)
+    sc = prepare_mesh(trimesh.Trimesh(V, F, process=False), fluid="outside", h=H)
+    m = Boundary(sc, default_tables("poly6", h=H), threads=1).model
+    s = int(np.argmin(np.linalg.norm(m.vertex_position - [0.0, 0.0, height], axis=1)))
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    pts = np.array([0.0, 0.0, height]) + d * rng.uniform(0.05, 0.5, (4000, 1))
+    t = rng.uniform(0.05, 0.5, 300)  # below the apex, inside: |x|, |y| < half of the section's half-width
+    pts = np.vstack([pts, [0.0, 0.0, height] + np.c_[rng.uniform(-1e-3, 1e-3, (500, 2)), rng.uniform(1e-3, 0.5, 500)],
+                     np.c_[rng.uniform(-0.5, 0.5, (300, 2)) * (t / height)[:, None], height - t]])
+    sides, tie_ok = _cone_sides(m.vertex_offsets, m.vertex_position, m.facet_normal, m.vertex_facets, m.vertex_rays,
+                                m.vertex_sector_reflex, m.vertex_sector_angle, s, pts)
+    assert tie_ok
+    mesh = trimesh.Trimesh(V, F, process=False)
+    want = np.all(np.einsum("pfk,fk->pf", pts[:, None, :] - V[F[:, 0]][None], mesh.face_normals) < 0.0, axis=1)
+    assert want.sum() > 300 and (~want).sum() > 3500
+    np.testing.assert_array_equal(sides, want)

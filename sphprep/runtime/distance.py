@@ -213,20 +213,14 @@ __all__ = ["closest_on_triangle", "closest_on_triangle9", "segment_distance2", "
 
 
 @inlined  # one call site, in a loop
-def _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
-    """Squared distance to the infinite sector at apex a swept from ray r0 to r1 about nrm
-    (counter-clockwise; ``reflex``: the sweep exceeds pi). Sign tests, no atan2."""
+def _within_sector(x0, x1, x2, a0, a1, a2, r0, r1, nrm, reflex):
+    """x projects into the sector at apex a swept from ray r0 to r1 about nrm (counter-clockwise;
+    ``reflex``: the sweep exceeds pi). Sign tests, no atan2."""
     rx, ry, rz = x0 - a0, x1 - a1, x2 - a2
-    d = rx * nrm[0] + ry * nrm[1] + rz * nrm[2]
     # (r0 x p) . n >= 0: p is counter-clockwise of r0; (p x r1) . n >= 0: clockwise of r1
     c0 = (r0[1] * rz - r0[2] * ry) * nrm[0] + (r0[2] * rx - r0[0] * rz) * nrm[1] + (r0[0] * ry - r0[1] * rx) * nrm[2]
     c1 = (ry * r1[2] - rz * r1[1]) * nrm[0] + (rz * r1[0] - rx * r1[2]) * nrm[1] + (rx * r1[1] - ry * r1[0]) * nrm[2]
-    within = (c0 >= 0.0 or c1 >= 0.0) if reflex else (c0 >= 0.0 and c1 >= 0.0)
-    if within:
-        return d * d
-    d0 = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
-    d1 = _ray2(x0, x1, x2, a0, a1, a2, r1[0], r1[1], r1[2])
-    return min(d0, d1)
+    return (c0 >= 0.0 or c1 >= 0.0) if reflex else (c0 >= 0.0 and c1 >= 0.0)
 
 
 @inner
@@ -238,10 +232,17 @@ def cone_features(vertex_offsets, vertex_position, facet_normal, vertex_facets, 
     n = vertex_offsets[s + 1] - j0
     a0, a1, a2 = vertex_position[s, 0], vertex_position[s, 1], vertex_position[s, 2]
     for k in range(n):
+        r0 = vertex_rays[j0 + k]
+        c_ray[k] = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
+    for k in range(n):
         j = j0 + k
         nrm = facet_normal[vertex_facets[j]]
-        c_d[k] = (x0 - a0) * nrm[0] + (x1 - a1) * nrm[1] + (x2 - a2) * nrm[2]
-        r0 = vertex_rays[j]
-        r1 = vertex_rays[j0 + k + 1 if k + 1 < n else j0]  # no %: an integer division each
-        c_sec[k] = _sector2(x0, x1, x2, a0, a1, a2, r0, r1, nrm, vertex_sector_reflex[j])
-        c_ray[k] = _ray2(x0, x1, x2, a0, a1, a2, r0[0], r0[1], r0[2])
+        d = (x0 - a0) * nrm[0] + (x1 - a1) * nrm[1] + (x2 - a2) * nrm[2]
+        c_d[k] = d
+        k1 = k + 1 if k + 1 < n else 0  # no %: an integer division each
+        # a sector's nearest point off its interior is on a bounding ray: the rays' own values, so
+        # that the tie with the nearer ray is exact (the side test gives ties to the ray)
+        if _within_sector(x0, x1, x2, a0, a1, a2, vertex_rays[j], vertex_rays[j0 + k1], nrm, vertex_sector_reflex[j]):
+            c_sec[k] = d * d
+        else:
+            c_sec[k] = min(c_ray[k], c_ray[k1])
