@@ -36,7 +36,8 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t, a degree-6 polynomial (12-point rule) plus the
   Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball`);
 - atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
-- the per-triangle pieces are always inlined (``jit.inlined``), so that a triangle is one body.
+- the per-triangle pieces are always inlined (``jit.inlined_fused``), so that a triangle is one body;
+- multiplies and adds may fuse (``jit.CONTRACT``).
 
 Kernels by integer id: 0 = poly6, 1 = cubic, 2 = wendland (DESIGN §1; h = support radius).
 
@@ -67,7 +68,7 @@ from numba import prange
 
 from sphprep.errors import SphprepError
 
-from .jit import inlined, inner
+from .jit import CONTRACT, inlined_fused, inner_fused
 
 __all__ = ["KERNEL_IDS", "kernel_id", "radial_tables", "triangle_term", "triangle_term_scalar",
            "solid_fraction", "solid_fraction_batch"]
@@ -238,7 +239,7 @@ def radial_tables(kernel):
 # ---------------------------------------------------------------------------------------
 # one sub-triangle's in-ball interval
 # ---------------------------------------------------------------------------------------
-@inlined  # one call site
+@inlined_fused  # one call site
 def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     """sum_m GRD[kid,p,m] Delta D'_m and sum_m GWD[kid,p,m] Delta D'_m over t in [A, B], where D'_m is
     D_m without its Psi part (for odd m, D_m = D'_m - |d|^m Psi; that part is summed per triangle).
@@ -296,7 +297,7 @@ def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     return sR, sW
 
 
-@inlined
+@inlined_fused
 def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     """One sub-triangle (foot, a_i, a_j), signed by ell_s != 0, on the part of its edge inside the
     ball of radius b (b2 = b^2) of kernel piece p.
@@ -395,7 +396,7 @@ with localcontext() as _ctx:
     (_PI2_HI, _PI2_LO), (_PI_HI, _PI_LO) = (_double_double(m * _atan_decimal(Decimal(1))) for m in (2, 4))
 
 
-@inner
+@inner_fused
 def _atan2(y, x):
     """atan2 to 2 ulp of numpy's (4e5 random pairs and the special values, in the tests), in about
     8 ns against libm's 21 ns:
@@ -423,7 +424,7 @@ def _atan2(y, x):
     return math.copysign(a, y)
 
 
-@inner
+@inner_fused
 def _octant(X, Y):
     """The argument of X + iY to within pi/8 (octant centre), without a division."""
     a = _PI8 if abs(Y) <= abs(X) else _3PI8
@@ -434,14 +435,14 @@ def _octant(X, Y):
     return a
 
 
-@inner
+@inner_fused
 def _unwrap(PR, PI, est):
     """The sum of the arguments of the factors of PR + i PI, given their octant estimates' sum."""
     g = _atan2(PI + 0.0, PR)
     return g + _TWO_PI * math.floor((est - g) * _INV_TWO_PI + 0.5)  # est - g: 2 pi k to within 7 pi / 8
 
 
-@inlined
+@inlined_fused
 def _poly(kid, tab, p, r):
     out = 0.0
     for m in range(tab.shape[2] - 1, -1, -1):
@@ -452,7 +453,7 @@ def _poly(kid, tab, p, r):
 # ---------------------------------------------------------------------------------------
 # one triangle
 # ---------------------------------------------------------------------------------------
-@inner
+@inner_fused
 def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2):
     """(t0, t1, |height|, signed in-plane distance of the foot from the edge line) of edge i -> j
     (unit direction ta), from the point's perpendicular offset taken at the nearer corner."""
@@ -475,7 +476,7 @@ def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2)
     return t0, t1, adv, ell
 
 
-@inner
+@inner_fused
 def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
           s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side):
     """(R_t, ∫_t W dA in units of h, dist^2) of one triangle from its corners u relative to the point
@@ -615,7 +616,7 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
     return R, Wt, dist2
 
 
-@inner
+@inner_fused
 def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
     """All three corners beyond one face of the cube [-1, 1]^3 (then the triangle misses the ball)."""
     return ((u00 >= 1.0 and u10 >= 1.0 and u20 >= 1.0) or (u00 <= -1.0 and u10 <= -1.0 and u20 <= -1.0)
@@ -623,14 +624,14 @@ def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
             or (u02 >= 1.0 and u12 >= 1.0 and u22 >= 1.0) or (u02 <= -1.0 and u12 <= -1.0 and u22 <= -1.0))
 
 
-@inner
+@inner_fused
 def _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh):
     """The corners relative to x, in units of h."""
     return ((a0 - x0) * invh, (a1 - x1) * invh, (a2 - x2) * invh, (b0 - x0) * invh, (b1 - x1) * invh,
             (b2 - x2) * invh, (c0 - x0) * invh, (c1 - x1) * invh, (c2 - x2) * invh)
 
 
-@inlined
+@inlined_fused
 def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
     """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) from raw coordinates (frame on the fly)."""
     u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
@@ -663,13 +664,13 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
     return R, Wt, n0, n1, n2, dist2
 
 
-@inner
+@inner_fused
 def _add_moments(q, w, m1, m2, m3):
     wq = w * q
     return m1 + wq, m2 + wq * q, m3 + wq * q * q
 
 
-@inlined  # one call site
+@inlined_fused  # one call site
 def _quadrature_moments(G00, G11, G22, G01, G02, G12):
     """Means of r^2, r^4, r^6 over the triangle by the 12-point rule, from the Gram matrix G_ij =
     u_i . u_j of its corners: at barycentric l, r^2 = sum l_i l_j G_ij. Within an orbit (a, a, b)
@@ -698,7 +699,7 @@ def _quadrature_moments(G00, G11, G22, G01, G02, G12):
     return m1, m2, m3
 
 
-@inlined
+@inlined_fused
 def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
     """One triangle wholly inside the ball, for a kernel that is one even polynomial (poly6):
     (ok, Rq, sw, N0, N1, N2, X, Y, d^2 / h^2), else ok False.
@@ -757,7 +758,7 @@ def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
     return True, 0.5 * Y * gmean, 0.5 * wmean, N0, N1, N2, X, Y, Y * Y / NN
 
 
-@inner
+@inner_fused
 def _seg2(adv, ell, t0, t1):
     ts = 0.0
     if t0 > 0.0:
@@ -767,7 +768,7 @@ def _seg2(adv, ell, t0, t1):
     return adv * adv + ell * ell + ts * ts
 
 
-@inner
+@inner_fused
 def _span(ell, t0, t1):
     if ell == 0.0:
         return 0.0
@@ -779,7 +780,7 @@ def _span(ell, t0, t1):
 # ---------------------------------------------------------------------------------------
 # public per-triangle API
 # ---------------------------------------------------------------------------------------
-@inner
+@inner_fused
 def _lexless(p0, p1, p2, q0, q1, q2):
     if p0 != q0:
         return p0 < q0
@@ -788,7 +789,7 @@ def _lexless(p0, p1, p2, q0, q1, q2):
     return p2 < q2
 
 
-@inner
+@inner_fused
 def triangle_term_scalar(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, h, kernel_id, side):
     """:func:`triangle_term` on 12 scalars (x, a, b, c); same result."""
     invh = 1.0 / h
@@ -801,7 +802,7 @@ def triangle_term_scalar(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, h, kern
     return R, s * n0, s * n1, s * n2
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, fastmath=CONTRACT)
 def triangle_term(x, a, b, c, h, kernel_id, side):
     """One triangle's (R_t, gx, gy, gz): R_t(x) and its contribution -n_t ∫_{t ∩ ball} W dA to
     grad gamma' (1/length).  x, a, b, c: length-3 float64 arrays (triangle a, b, c with the fluid
@@ -816,14 +817,14 @@ def triangle_term(x, a, b, c, h, kernel_id, side):
 # ---------------------------------------------------------------------------------------
 # sums over triangles, points on the surface
 # ---------------------------------------------------------------------------------------
-@inner
+@inner_fused
 def surface_tol(x0, x1, x2, h):
     """tau in units of h: x within tau of a triangle counts as on the surface (1e-11 h, or the
     rounding of x's own coordinates)."""
     return 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
 
 
-@inner
+@inner_fused
 def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     """(sum R_t, grad gamma' (3), min dist^2 / h^2) over the triangles F[ids[:n_ids]], without the
     solid indicator: a point on a triangle's plane (to rounding) takes the side ``side``, so the
@@ -882,7 +883,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     return R, g0 * invh, g1 * invh, g2 * invh, best
 
 
-@inner
+@inner_fused
 def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
     """Angle-weighted normal of the features nearest to x over the triangles within sqrt(tau2) h:
     each triangle's normal weighted by its angle at its own nearest point (2 pi face, pi edge,
@@ -958,7 +959,7 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
     return N0, N1, N2
 
 
-@inner
+@inner_fused
 def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
     """:func:`solid_fraction` with the point as three scalars."""
     ind = 1.0 if inside else 0.0
@@ -992,7 +993,7 @@ def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
     return ind + R, g0, g1, g2
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, fastmath=CONTRACT)
 def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
     """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x (length-3 float64) from the triangles
     F[tri_ids[:n_tri]] (faces (M,3) int64 of vertices V (N,3) float64; a superset of those within
@@ -1002,7 +1003,7 @@ def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
     return solid_fraction9(x[0], x[1], x[2], tri_ids, n_tri, V, F, h, kernel_id, inside)
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, fastmath=CONTRACT)
 def solid_fraction_batch(points, V, F, h, kernel_id, inside_flags):
     """(gamma' (P,), grad gamma' (P,3)) at points (P,3) float64, brute force over all faces (tests,
     bench), with a bounding-sphere rejection; ``inside_flags`` (P,) bool: the solid indicator of

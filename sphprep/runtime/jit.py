@@ -1,4 +1,5 @@
-"""The compile options shared by the runtime's compiled functions: plain inner calls, and inlined pieces."""
+"""The compile options shared by the runtime's compiled functions: plain inner calls, and inlined pieces
+(and the exact path's fused-multiply-add variants of both)."""
 import numba
 
 #: a function that only compiled code calls: no CPython or C wrapper to build (a 2 to 4 s shorter
@@ -13,3 +14,14 @@ inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, cache=True, _
 #: same at 2 s more cold compile: it deep-copies and retypes the callee's IR at each call site.
 #: Compiled callers only (no wrappers), no reference counting.
 inlined = numba.njit(cache=True, _nrt=False, forceinline=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+
+#: the exact path's forms of both: LLVM may fuse a multiply and an add into one fused multiply-add
+#: (one rounding instead of two, never less exact), 0.91 of the time per crossing triangle (bunny,
+#: h = 1 edge, benchmarks/bench_exact_triangles.py). Only there: the rest of the runtime breaks
+#: distance ties by comparing values that two copies of one expression compute, and fusion may
+#: round two copies differently. No other fast-math flag: reassociation or finite-math assumptions
+#: would undo the cancellation and the NaN and infinity handling the code is written for.
+CONTRACT = {"contract"}
+inner_fused = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, cache=True, _nrt=False, fastmath=CONTRACT)
+inlined_fused = numba.njit(cache=True, _nrt=False, forceinline=True, no_cpython_wrapper=True, no_cfunc_wrapper=True,
+                           fastmath=CONTRACT)
