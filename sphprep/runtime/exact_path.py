@@ -824,6 +824,17 @@ def surface_tol(x0, x1, x2, h):
     return 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
 
 
+@inlined_fused
+def _triangle_corners(ids, k, V, F):
+    """(vertex ids of triangle ids[k] (unsigned: numba emits no negative-index wraparound for them),
+    then its corners' 9 coordinates)."""
+    t = ids[k]
+    i = np.uint64(F[t, 0])
+    j = np.uint64(F[t, 1])
+    l = np.uint64(F[t, 2])
+    return i, j, l, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1], V[j, 2], V[l, 0], V[l, 1], V[l, 2]
+
+
 @inner_fused
 def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     """(sum R_t, grad gamma' (3), min dist^2 / h^2) over the triangles F[ids[:n_ids]], without the
@@ -831,6 +842,8 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     sum is the value at x only while min dist^2 >= tau^2 (:func:`surface_tol`: x not on the
     surface itself). Near the surface gamma' = ind + sum lies strictly in (0, 1), so a sum clear
     of 0 by more than its rounding gives the side: ind = 1 exactly when it is negative."""
+    if n_ids == 0:
+        return 0.0, 0.0, 0.0, 0.0, np.inf
     invh = 1.0 / h
     R = 0.0
     g0 = 0.0
@@ -846,15 +859,18 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     est = 0.0
     n_prod = 0
     ang = 0.0
+    # the next triangle's corners are loaded one iteration ahead: a triangle's body is longer than the
+    # reorder window, so its dependent loads (ids -> F -> V) would otherwise wait for the last one's end
+    # (0.966 of the time of the bunny's exact sums at h = 1 edge, over the box test's candidates)
+    i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, 0, V, F)
+    last = n_ids - 1
     for k in range(n_ids):
-        t = ids[k]
-        # unsigned vertex ids: numba emits no negative-index wraparound for them
-        i = np.uint64(F[t, 0])
-        j = np.uint64(F[t, 1])
-        l = np.uint64(F[t, 2])
+        a0, a1, a2, b0, b1, b2, c0, c1, c2 = pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2
+        ci, cj, cl = i, j, l
+        i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, min(k + 1, last), V, F)
         if even:
-            ok, rq, sw, N0, N1, N2, X, Y, d2 = _in_ball(x0, x1, x2, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1],
-                                                       V[j, 2], V[l, 0], V[l, 1], V[l, 2], invh, kid, tau2)
+            ok, rq, sw, N0, N1, N2, X, Y, d2 = _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2,
+                                                       invh, kid, tau2)
             if ok:
                 R += rq
                 g0 -= sw * N0
@@ -869,8 +885,8 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                 if d2 < best:  # |height| <= distance: a lower bound, and the triangle is within h
                     best = d2
                 continue
-        r, wt, n0, n1, n2, dist2 = _tri(x0, x1, x2, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1], V[j, 2],
-                                        V[l, 0], V[l, 1], V[l, 2], invh, kid, side, i < j, j < l, l < i)
+        r, wt, n0, n1, n2, dist2 = _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2,
+                                        invh, kid, side, ci < cj, cj < cl, cl < ci)
         R += r
         g0 -= wt * n0
         g1 -= wt * n1
