@@ -9,7 +9,9 @@ of thickness h/3 and h/6, corners included: max error), ``memory`` (10^7 particl
 above the input and output arrays), ``compile`` (first call in a fresh numba cache and with the
 cache), ``tank`` (a 10 m x 5 m x 3 m tank at h = 5 mm: prepare, build, evaluate). Results go to
 stdout as Markdown and to DIR/bench_runtime.json. The machine is shared: compare ratios, not
-absolute figures, across runs.
+absolute figures, across runs. The band particles' times and the reference's are the best of
+rounds that alternate between them (:func:`interleaved_best`); the real meshes' one-thread time
+is given too, since two-thread runs on the shared machine are bimodal.
 """
 from __future__ import annotations
 
@@ -44,6 +46,23 @@ def best_time(fn, repeat=3):
     return min(times)
 
 
+def interleaved_best(fns, rounds=9):
+    """The best time of each of ``fns``, run in turn ``rounds`` times after one warm-up each, so
+    that a slow spell of the machine reaches every candidate alike. On the two shared cores of
+    the development machine two-thread runs alternate between spells of ~1.9x and ~1.25x one
+    thread's speed, each a few seconds long (one-thread runs keep their speed): more rounds
+    make it likelier that the best two-thread time comes from a fast spell."""
+    for fn in fns:
+        fn()
+    best = [np.inf] * len(fns)
+    for _ in range(rounds):
+        for k, fn in enumerate(fns):
+            t = time.perf_counter()
+            fn()
+            best[k] = min(best[k], time.perf_counter() - t)
+    return best
+
+
 def report(section, name, **values):
     rows.append({"section": section, "case": name, **values})
     text = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in values.items())
@@ -66,9 +85,9 @@ def box_section(quick, threads):
     }
     for name, make in bands.items():
         p = make()
-        t = best_time(lambda: b.gamma(p))
         sub = p[: 2000 if quick else 5000]
-        tr = best_time(lambda: ref.gamma(sub), repeat=1) / len(sub)
+        t, tr = interleaved_best([lambda: b.gamma(p), lambda: ref.gamma(sub)], rounds=3 if quick else 5)
+        tr /= len(sub)
         err = float(np.abs(b.gamma(sub) - ref.gamma(sub)).max())
         shares = path_shares(b.diagnostics(p)["path"])
         ns = t / len(p) * 1e9
@@ -106,17 +125,20 @@ def real_section(quick, threads):
             b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=threads)
             ref = Reference(sc.vertices, sc.faces, h)
             p = band_points(trimesh.Trimesh(sc.vertices, sc.faces, process=False), h, 2000 if quick else 20000)
-            t = best_time(lambda: b.evaluate(p))
             # the same particles sorted by cell of side h, as an SPH code's neighbour search keeps them
             key = np.floor((p - p.min(axis=0)) / h).astype(np.int64) @ np.array([1 << 42, 1 << 21, 1])
             ps = np.ascontiguousarray(p[np.argsort(key)])
-            t_sorted = best_time(lambda: b.evaluate(ps))
             sub = p[:1000 if quick else 3000]
-            tr = best_time(lambda: ref.evaluate(sub), repeat=1) / len(sub)
+            t, t_sorted, tr = interleaved_best([lambda: b.evaluate(p), lambda: b.evaluate(ps),
+                                                lambda: ref.evaluate(sub)], rounds=3 if quick else 15)
+            tr /= len(sub)
             g = b.evaluate(sub)
             want, wgrad = ref.evaluate(sub)
             us = t / len(p) * 1e6
+            b1 = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=1)
+            (t1,) = interleaved_best([lambda: b1.evaluate(p)], rounds=2 if quick else 5)
             report("real", f"{name} h = {mult:g} edges", us_per_band_particle=us, reference_us=tr * 1e6,
+                   us_one_thread=t1 / len(p) * 1e6, ratio_one_thread=tr / (t1 / len(p)),
                    ratio=tr * 1e6 / us, us_sorted_by_cell=t_sorted / len(p) * 1e6, max_error=float(np.abs(g.gamma - want).max()),
                    max_grad_error_h=float(np.abs(g.gradient - wgrad).max() * h),
                    exact_share=path_shares(b.diagnostics(p)["path"])["exact"])
