@@ -475,6 +475,53 @@ def test_near_cell_lists_give_the_bvh_answer(name):
     assert (a.gamma == 1.0).any() and ((a.gamma > 0.0) & (a.gamma < 1.0)).mean() > 0.3  # far and band particles
 
 
+@pytest.mark.parametrize("name", ["torus", "pyramid_on_box"])
+def test_the_corner_test_before_the_vertex_query_gives_the_querys_answer(name):
+    """Before the vertex BVH query, the runtime looks among the candidate triangles' corners for a
+    vertex without a table whose reach holds x (then the query's answer is -1, the exact path).
+    Without that test (no mesh vertex mapped to a shared vertex) the answers are bitwise the same:
+    on a curved mesh (every vertex without a table) and on a scene where some vertices have the
+    octant table and one, an apex, has none."""
+    import trimesh
+    import sphprep
+    from sphprep.prep.scene import prepare_mesh
+    from sphprep.runtime.boundary import Boundary
+    from sphprep.runtime.table_blocks import NO_TABLE
+
+    if name == "torus":
+        V, F = _solid_meshes()["torus"]
+        mesh = trimesh.Trimesh(V, F, process=False)
+    else:  # a square pyramid standing on a box: orthogonal box corners, a non-orthogonal apex
+        mesh = trimesh.boolean.union([trimesh.creation.box(bounds=[[0, 0, 0], [2, 2, 1]]),
+                                      trimesh.Trimesh([[0.5, 0.5, 1], [1.5, 0.5, 1], [1.5, 1.5, 1], [0.5, 1.5, 1],
+                                                       [1, 1, 2]], [[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4],
+                                                                    [2, 3, 4], [3, 0, 4]])], engine="manifold")
+        V, F = mesh.vertices, mesh.faces
+    h = 0.2 * float(np.ptp(V, axis=0).max())
+    sc = prepare_mesh(mesh, h=h)
+    b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=1)
+    kinds = b.model.vertex_kind
+    assert (kinds == NO_TABLE).any() and ((kinds != NO_TABLE).any() or name == "torus")
+    state = b.__getstate__()
+    # clean cells off on both sides: near the box's corners they answer before the vertex query
+    state["model"] = state["model"]._replace(cell_clean=np.zeros(0, np.int32))
+    b.__setstate__(state)
+    state["model"] = state["model"]._replace(vertex_shared=np.full(len(b.model.vertices), -1, np.int64))
+    query_only = Boundary.__new__(Boundary)
+    query_only.__setstate__(state)
+    X = np.vstack([_near_surface_points(sc.vertices, sc.faces, 3000, 0.8 * h, RNG),
+                   sc.vertex_position[RNG.integers(0, len(sc.vertex_position), 1000)] + RNG.normal(0, 0.5 * h, (1000, 3))])
+    a = b.evaluate(X, gradient=True, diagnostics=True)
+    c = query_only.evaluate(X, gradient=True, diagnostics=True)
+    assert np.array_equal(a.gamma, c.gamma) and np.array_equal(a.gradient, c.gradient)
+    for key in ("path", "planes", "edges", "vertices", "inside"):
+        assert np.array_equal(a.diagnostics[key], c.diagnostics[key]), key
+    exact = a.diagnostics["path"] == 2  # EXACT
+    assert exact.mean() > (0.9 if name == "torus" else 0.05)
+    # TABLE on the box, with the octant corners' residuals
+    assert name == "torus" or ((a.diagnostics["path"] == 1).mean() > 0.3 and (a.diagnostics["vertices"] > 0).sum() > 100)
+
+
 @pytest.mark.parametrize("lists", [True, False])
 @pytest.mark.parametrize("shape", ["sphere", "box"])
 def test_particles_with_more_triangles_than_the_work_arrays_hold(shape, lists):

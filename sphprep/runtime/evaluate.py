@@ -34,7 +34,7 @@ def _pool(workers: int) -> ThreadPoolExecutor:
         return _POOLS[workers]
 
 # numba indexes heterogeneous tuples by literals only: the positions used here, checked
-assert Model._fields[27] == "vertex_offsets" and Work._fields[0] == "tri"
+assert Model._fields[28] == "vertex_offsets" and Work._fields[0] == "tri"
 
 
 def work_arrays(max_valence, n_tri=256):
@@ -68,7 +68,7 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
     if chunk <= 0:
         chunk = stride = max(stop - start, 1)
     max_valence = np.int64(1)  # not literals: one compiled new_work, not two
-    offsets = m[27]
+    offsets = m[28]
     for s in range(offsets.shape[0] - 1):
         max_valence = max(max_valence, offsets[s + 1] - offsets[s])
     w = new_work(max_valence, np.int64(256))
@@ -98,7 +98,7 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     """
     n = points.shape[0]
     workers = max(1, min(int(threads or numba.get_num_threads()), -(-n // BLOCK)))
-    max_valence = max(1, int(np.diff(m[27]).max(initial=1)))
+    max_valence = max(1, int(np.diff(m[28]).max(initial=1)))
     step = BLOCK if workers > 1 else max(n, 1)
 
     def run(k):

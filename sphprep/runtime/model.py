@@ -49,6 +49,7 @@ class Model(NamedTuple):
     face_normal: np.ndarray
     edge_pseudonormal: np.ndarray
     vertex_pseudonormal: np.ndarray
+    vertex_shared: np.ndarray  # per mesh vertex: its shared-vertex id, -1 for none
     tri_node_lo: np.ndarray
     tri_node_hi: np.ndarray
     tri_node_first: np.ndarray
@@ -272,6 +273,8 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
     F, face_facet, face_normal, edge_pn = F[perm], face_facet[perm], face_normal[perm], edge_pn[perm]
     tri = tri._replace(order=np.arange(len(perm), dtype=np.int64))
     vertex_pn = _f8(scene.vertex_pseudonormal, (-1, 3))
+    vertex_shared = np.full(len(V), -1, np.int64)
+    vertex_shared[_i8(scene.vertex_index)] = np.arange(n_vertices, dtype=np.int64)
     grid = far_field(tri, V, F, face_normal, edge_pn, vertex_pn, h)
     outside = FAR_SOLID if float(scene.signed_volume) < 0.0 else FAR_FLUID  # a container's solid is unbounded
     edge_points = _f8(scene.edge_points, (-1, 2, 3))
@@ -280,7 +283,7 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
                         facet_edges, ef, edge_points, vpos, offs, vfac, vedges, kind, h)
     return Model(
         h, KERNEL_IDS[kernel], EXACT_COST,
-        V, F, face_facet, face_normal, edge_pn, vertex_pn,
+        V, F, face_facet, face_normal, edge_pn, vertex_pn, vertex_shared,
         *tri,
         fn, foff, facet_exact, facet_edge_offsets, facet_edges,
         ef, edge_points, np.ascontiguousarray(scene.edge_convex, dtype=np.bool_),
