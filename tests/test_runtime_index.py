@@ -509,8 +509,9 @@ def test_the_corner_test_before_the_vertex_query_gives_the_querys_answer(name):
     state["model"] = state["model"]._replace(vertex_shared=np.full(len(b.model.vertices), -1, np.int64))
     query_only = Boundary.__new__(Boundary)
     query_only.__setstate__(state)
+    near_vertices = sc.vertex_position[RNG.integers(0, len(sc.vertex_position), 1000)]
     X = np.vstack([_near_surface_points(sc.vertices, sc.faces, 3000, 0.8 * h, RNG),
-                   sc.vertex_position[RNG.integers(0, len(sc.vertex_position), 1000)] + RNG.normal(0, 0.5 * h, (1000, 3))])
+                   near_vertices + RNG.normal(0, 0.5 * h, (1000, 3))])
     a = b.evaluate(X, gradient=True, diagnostics=True)
     c = query_only.evaluate(X, gradient=True, diagnostics=True)
     assert np.array_equal(a.gamma, c.gamma) and np.array_equal(a.gradient, c.gradient)
@@ -519,7 +520,8 @@ def test_the_corner_test_before_the_vertex_query_gives_the_querys_answer(name):
     exact = a.diagnostics["path"] == 2  # EXACT
     assert exact.mean() > (0.9 if name == "torus" else 0.05)
     # TABLE on the box, with the octant corners' residuals
-    assert name == "torus" or ((a.diagnostics["path"] == 1).mean() > 0.3 and (a.diagnostics["vertices"] > 0).sum() > 100)
+    table = a.diagnostics["path"] == 1
+    assert name == "torus" or (table.mean() > 0.3 and (a.diagnostics["vertices"] > 0).sum() > 100)
 
 
 @pytest.mark.parametrize("lists", [True, False])

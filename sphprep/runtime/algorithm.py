@@ -311,8 +311,8 @@ def _corner_without_table_in_reach(tri, n_cand, faces, vertex_shared, vertex_pos
 
 @numba.njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
-                   vertex_pseudonormal, vertex_shared, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
-                   tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
+                   vertex_pseudonormal, vertex_shared, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count,
+                   tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
                    facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position,
                    vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach,
                    vertex_kind, vertex_shape, vertex_rotation, vertex_octants, vtx_node_lo, vtx_node_hi,
