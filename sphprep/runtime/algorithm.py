@@ -290,8 +290,8 @@ def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi
 
 
 @inlined
-def _corner_without_table_in_reach(tri, n_cand, faces, vertex_shared, vertex_position, vertex_reach, vertex_kind,
-                                   x0, x1, x2):
+def _corner_without_table_in_reach(tri, n_cand, faces, vertex_without_table, vertex_position, vertex_reach, x0, x1,
+                                   x2):
     """A corner of the candidate triangles tri[:n_cand] is a shared vertex without a table whose
     reach holds x (then :func:`vertices_in_reach` answers -1, whatever else is near). On curved
     meshes, where no vertex has a table, nearly every particle finds one among its first
@@ -299,8 +299,8 @@ def _corner_without_table_in_reach(tri, n_cand, faces, vertex_shared, vertex_pos
     for i in range(n_cand):
         t = tri[i]
         for c in range(3):
-            s = vertex_shared[faces[t, c]]
-            if s >= 0 and vertex_kind[s] == NO_TABLE:
+            s = vertex_without_table[faces[t, c]]
+            if s >= 0:
                 dx = x0 - vertex_position[s, 0]
                 dy = x1 - vertex_position[s, 1]
                 dz = x2 - vertex_position[s, 2]
@@ -311,7 +311,7 @@ def _corner_without_table_in_reach(tri, n_cand, faces, vertex_shared, vertex_pos
 
 @numba.njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
-                   vertex_pseudonormal, vertex_shared, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count,
+                   vertex_pseudonormal, vertex_without_table, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count,
                    tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
                    facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position,
                    vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach,
@@ -344,13 +344,9 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
     TT = translation
     inv_h = 1.0 / h
     inv_cell = 1.0 / grid_cell
-    # a scene whose vertices all have tables skips the corner test before the vertex query (it
-    # could not succeed: 1.04 to 1.08 of the step's and the plate's time)
-    some_without_table = False
-    for s in range(vertex_kind.shape[0]):
-        if vertex_kind[s] == NO_TABLE:
-            some_without_table = True
-            break
+    # a scene whose vertices all have tables (an empty map) skips the corner test before the vertex
+    # query: it could not succeed, and it cost the step and the plate 1.04 and 1.08 of their time
+    some_without_table = vertex_without_table.shape[0] > 0
     for first in range(start, stop, stride):
         for ip in range(max(first, resume), min(first + chunk, stop)):
             # body frame: R^T (x - t)
@@ -438,7 +434,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                 at_h = False
                 # the vertex whose residual reaches x; one without a table, or two, send x to the exact path
                 if some_without_table and _corner_without_table_in_reach(
-                        tri, n_cand, faces, vertex_shared, vertex_position, vertex_reach, vertex_kind, x0, x1, x2):
+                        tri, n_cand, faces, vertex_without_table, vertex_position, vertex_reach, x0, x1, x2):
                     nv = np.int64(-1)  # what the query below would answer, without its traversal
                 else:
                     nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,

@@ -49,7 +49,9 @@ class Model(NamedTuple):
     face_normal: np.ndarray
     edge_pseudonormal: np.ndarray
     vertex_pseudonormal: np.ndarray
-    vertex_shared: np.ndarray  # per mesh vertex: its shared-vertex id, -1 for none
+    # per mesh vertex: its shared-vertex id when that vertex has no table, else -1; empty when every
+    # shared vertex has a table (algorithm._corner_without_table_in_reach)
+    vertex_without_table: np.ndarray
     tri_node_lo: np.ndarray
     tri_node_hi: np.ndarray
     tri_node_first: np.ndarray
@@ -273,8 +275,9 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
     F, face_facet, face_normal, edge_pn = F[perm], face_facet[perm], face_normal[perm], edge_pn[perm]
     tri = tri._replace(order=np.arange(len(perm), dtype=np.int64))
     vertex_pn = _f8(scene.vertex_pseudonormal, (-1, 3))
-    vertex_shared = np.full(len(V), -1, np.int64)
-    vertex_shared[_i8(scene.vertex_index)] = np.arange(n_vertices, dtype=np.int64)
+    untabled = np.flatnonzero(kind == NO_TABLE)
+    vertex_without_table = np.full(len(V) if len(untabled) else 0, -1, np.int64)
+    vertex_without_table[_i8(scene.vertex_index)[untabled]] = untabled
     grid = far_field(tri, V, F, face_normal, edge_pn, vertex_pn, h)
     outside = FAR_SOLID if float(scene.signed_volume) < 0.0 else FAR_FLUID  # a container's solid is unbounded
     edge_points = _f8(scene.edge_points, (-1, 2, 3))
@@ -283,7 +286,7 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
                         facet_edges, ef, edge_points, vpos, offs, vfac, vedges, kind, h)
     return Model(
         h, KERNEL_IDS[kernel], EXACT_COST,
-        V, F, face_facet, face_normal, edge_pn, vertex_pn, vertex_shared,
+        V, F, face_facet, face_normal, edge_pn, vertex_pn, vertex_without_table,
         *tri,
         fn, foff, facet_exact, facet_edge_offsets, facet_edges,
         ef, edge_points, np.ascontiguousarray(scene.edge_convex, dtype=np.bool_),
