@@ -18,7 +18,7 @@ from sphprep.h5io import check_writable
 from sphprep.prep.scene import load_scene
 from sphprep.runtime.algorithm import FAR
 from sphprep.runtime.boundary import path_shares
-from sphprep.runtime.model import MAX_TABLE_ERROR
+from sphprep.runtime.model import MAX_TABLE_ERROR, checked_max_table_error
 from sphprep.tables_file import load_tables
 from sphprep.tools import outofcore
 
@@ -115,8 +115,7 @@ def command(scene_file, particles, tables_file, h, kernel, dataset, output, grad
             as_json, force, out_of_core, chunk, scheduler, workers):
     """Evaluate gamma (fluid fraction of each particle's kernel support): Algorithm 1 on the tables,
     or the exact per-triangle integral where the tables cannot serve a particle."""
-    if not max_table_error >= 0:
-        raise SphprepError(f"--max-table-error must be a number >= 0 (0: no vertex tables), got {max_table_error}")
+    checked_max_table_error(max_table_error, "--max-table-error")
     if out_of_core or chunk is not None or scheduler is not None or workers is not None:
         return _out_of_core(scene_file, particles, tables_file, h, kernel, dataset, output, gradient, compare,
                             max_table_error, as_json, force, out_of_core, chunk, scheduler, workers)

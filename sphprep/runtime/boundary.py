@@ -18,7 +18,7 @@ from ..scene_file import read_scene
 from ..tables_file import Tables, check_compatible, load_tables
 from .algorithm import EXACT, FAR, TABLE
 from .evaluate import evaluate_into
-from .model import MAX_TABLE_ERROR, Model, build_model
+from .model import MAX_TABLE_ERROR, Model, build_model, checked_max_table_error
 
 #: particles per call into the compiled loop: bounds the float64 copy of float32 input and the
 #: diagnostics, and sets the granularity of progress reports
@@ -71,9 +71,7 @@ class Boundary:
         self.h = float(tables.h)
         self.kernel = str(tables.kernel)
         self.threads = int(threads) if threads else None
-        if not (isinstance(max_table_error, (int, float, np.floating)) and max_table_error >= 0):
-            raise SphprepError(f"max_table_error must be a number >= 0, got {max_table_error!r}")
-        self.model: Model = build_model(scene, tables, float(max_table_error))
+        self.model: Model = build_model(scene, tables, checked_max_table_error(max_table_error))
         self._model_tuple = tuple(self.model)
         self._rotation = np.eye(3)
         self._translation = np.zeros(3)

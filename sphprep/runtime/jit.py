@@ -4,7 +4,8 @@ import numba
 
 #: a function that only compiled code calls: no CPython or C wrapper to build (a 2 to 4 s shorter
 #: first call on a cold cache, measured), and no reference counting (none of them allocates)
-inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, cache=True, _nrt=False)
+_INNER = dict(no_cpython_wrapper=True, no_cfunc_wrapper=True, cache=True, _nrt=False)
+inner = numba.njit(**_INNER)
 
 #: a piece that LLVM must inline at every call site (its ``alwaysinline`` attribute, numba's
 #: ``forceinline``): the exact path's per-triangle work, so that the triangle loop is one body that
@@ -13,7 +14,7 @@ inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, cache=True, _
 #: lookups (edge and corner bands 0.87 and 0.78 inlined). Numba's own ``inline="always"`` did the
 #: same at 2 s more cold compile: it deep-copies and retypes the callee's IR at each call site.
 #: Compiled callers only (no wrappers), no reference counting.
-inlined = numba.njit(cache=True, _nrt=False, forceinline=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+inlined = numba.njit(**_INNER, forceinline=True)
 
 #: the exact path's forms of both: LLVM may fuse a multiply and an add into one fused multiply-add
 #: (one rounding instead of two, never less exact), 0.91 of the time per crossing triangle (bunny,
@@ -22,6 +23,5 @@ inlined = numba.njit(cache=True, _nrt=False, forceinline=True, no_cpython_wrappe
 #: round two copies differently. No other fast-math flag: reassociation or finite-math assumptions
 #: would undo the cancellation and the NaN and infinity handling the code is written for.
 CONTRACT = {"contract"}
-inner_fused = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, cache=True, _nrt=False, fastmath=CONTRACT)
-inlined_fused = numba.njit(cache=True, _nrt=False, forceinline=True, no_cpython_wrapper=True, no_cfunc_wrapper=True,
-                           fastmath=CONTRACT)
+inner_fused = numba.njit(**_INNER, fastmath=CONTRACT)
+inlined_fused = numba.njit(**_INNER, forceinline=True, fastmath=CONTRACT)

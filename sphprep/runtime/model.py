@@ -33,6 +33,14 @@ REACH_MIN = 1.5
 #: ``max_table_error`` sets it per model)
 MAX_TABLE_ERROR = 1e-5
 
+
+def checked_max_table_error(value: Any, name: str = "max_table_error") -> float:
+    """``value`` as a float, or the one-line refusal (NaN, negative or not a number); ``name``
+    is how the caller calls it (the CLI checks its option before it reads any file)."""
+    if not (isinstance(value, (int, float, np.floating)) and value >= 0):
+        raise SphprepError(f"{name} must be a number >= 0 (0: no vertex tables), got {value!r}")
+    return float(value)
+
 #: the exact path is taken when the table path's estimated cost exceeds this many units (~10 ns) per
 #: triangle within h (algorithm.evaluate_block); 0 disables the choice by cost
 EXACT_COST = 30.0
