@@ -20,7 +20,7 @@ from trimesh.triangles import closest_point
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_runtime import SHARED, band_points  # noqa: E402
 from sphprep.prep.scene import prepare_mesh  # noqa: E402
-from sphprep.runtime.exact_path import solid_fraction  # noqa: E402
+from sphprep.tools.exact_triangles import solid_fraction  # noqa: E402
 
 
 @numba.njit

@@ -11,6 +11,7 @@ import pytest
 
 import meshgen
 from sphprep.runtime import exact_path as ep
+from sphprep.tools import exact_triangles as et
 
 try:  # the package is being reorganised; accept either home of the reference
     from sphprep.exact.reference import Reference
@@ -82,7 +83,7 @@ def compare(V, F, h, kernel, P):
     want = ref.gamma_solid(P)
     want_g = -ref.gamma_gradient(P)  # grad gamma' = -grad gamma
     ins = inside_flags(P, V, F)
-    got, got_g = ep.solid_fraction_batch(P, V, F, h, ep.kernel_id(kernel), ins)
+    got, got_g = et.solid_fraction_batch(P, V, F, h, ep.kernel_id(kernel), ins)
     return np.abs(got - want).max(), np.abs(got_g - want_g).max() * h
 
 
@@ -136,14 +137,14 @@ def test_point_exactly_on_a_face_takes_the_limit(kernel):
         for inside in (False, True):
             side = -1.0 if inside else 1.0
             want = ref.gamma_solid((x + side * 1e-9 * h * n)[None])[0]
-            got = ep.solid_fraction(x, ids, len(ids), V, F, h, kid, inside)
+            got = et.solid_fraction(x, ids, len(ids), V, F, h, kid, inside)
             assert abs(got[0] - want) < 1e-8
         # the per-triangle jump: R(fluid side) - R(solid side) = 1 on the face's own triangle
         t = [k for k in range(len(F)) if np.allclose(np.cross(V[F[k, 1]] - V[F[k, 0]], V[F[k, 2]] - V[F[k, 0]]) @ n,
                                                      np.linalg.norm(np.cross(V[F[k, 1]] - V[F[k, 0]],
                                                                              V[F[k, 2]] - V[F[k, 0]])))]
-        jumps = [ep.triangle_term(x, V[F[k, 0]], V[F[k, 1]], V[F[k, 2]], h, kid, 1.0)[0]
-                 - ep.triangle_term(x, V[F[k, 0]], V[F[k, 1]], V[F[k, 2]], h, kid, -1.0)[0] for k in t]
+        jumps = [et.triangle_term(x, V[F[k, 0]], V[F[k, 1]], V[F[k, 2]], h, kid, 1.0)[0]
+                 - et.triangle_term(x, V[F[k, 0]], V[F[k, 1]], V[F[k, 2]], h, kid, -1.0)[0] for k in t]
         assert abs(sum(jumps) - 1.0) < 1e-12
 
 
@@ -155,14 +156,14 @@ def test_large_triangle_is_the_plane_S1(kernel):
     kid = ep.kernel_id(kernel)
     for dd in np.concatenate([np.linspace(-1.2, 1.2, 49), [1e-12, -1e-12, 0.999999, -0.999999]]) * h:
         x = np.array([0.37, -1.3, dd])
-        R, gx, gy, gz = ep.triangle_term(x, a, b, c, h, kid, 1.0 if dd >= 0 else -1.0)
+        R, gx, gy, gz = et.triangle_term(x, a, b, c, h, kid, 1.0 if dd >= 0 else -1.0)
         ind = 1.0 if dd < 0 else 0.0
         assert abs(ind + R - S1(dd, kernel, h)) < 1e-13
         assert abs(gz - dS1(dd, kernel, h)) * h < 1e-12 and gx == pytest.approx(0, abs=1e-13) and abs(gy) < 1e-13
     # exactly on the plane: the side decides, the two limits differ by the full jump 1
     x = np.array([0.1, 0.2, 0.0])
-    Rp = ep.triangle_term(x, a, b, c, h, kid, 1.0)[0]
-    Rm = ep.triangle_term(x, a, b, c, h, kid, -1.0)[0]
+    Rp = et.triangle_term(x, a, b, c, h, kid, 1.0)[0]
+    Rm = et.triangle_term(x, a, b, c, h, kid, -1.0)[0]
     assert abs(Rp - S1(0.0, kernel, h)) < 1e-13 and abs(1.0 + Rm - S1(0.0, kernel, h)) < 1e-13
 
 
@@ -179,13 +180,13 @@ def test_far_triangles_give_exactly_zero(kernel):
         nrm = np.cross(tri[1] - tri[0], tri[2] - tri[0])
         nrm /= np.linalg.norm(nrm)
         x = q + nrm * h * (1.0 + 1e-12 + 0.01 * rng.random())
-        out = ep.triangle_term(x, tri[0], tri[1], tri[2], h, kid, 1.0)
+        out = et.triangle_term(x, tri[0], tri[1], tri[2], h, kid, 1.0)
         assert out == (0.0, 0.0, 0.0, 0.0)
         # beyond an edge's end: distance to the corner > h
         x = tri[0] + (tri[0] - tri.mean(axis=0)) / np.linalg.norm(tri[0] - tri.mean(axis=0)) * h * 3.0
         dist = min(np.linalg.norm(x - t) for t in tri)
         if dist > h * 1.5:
-            out = ep.triangle_term(x, tri[0], tri[1], tri[2], h, kid, 1.0)
+            out = et.triangle_term(x, tri[0], tri[1], tri[2], h, kid, 1.0)
             assert out[0] == 0.0
 
 
@@ -197,17 +198,17 @@ def test_solid_fraction_subset_and_api():
     P = rng.normal(size=(50, 3))
     P = P / np.linalg.norm(P, axis=1)[:, None] * rng.uniform(0.7, 1.3, (50, 1))
     ins = inside_flags(P, V, F)
-    vals, grads = ep.solid_fraction_batch(P, V, F, h, 0, ins)
+    vals, grads = et.solid_fraction_batch(P, V, F, h, 0, ins)
     cen = V[F].mean(axis=1)
     for k in range(len(P)):
         ids = np.nonzero(np.linalg.norm(cen - P[k], axis=1) < 2.0 * h)[0].astype(np.int64)  # superset
         ids = np.concatenate([ids, np.zeros(5, np.int64)])  # trailing entries beyond n_tri are ignored
-        g = ep.solid_fraction(P[k], ids, len(ids) - 5, V, F, h, 0, bool(ins[k]))
+        g = et.solid_fraction(P[k], ids, len(ids) - 5, V, F, h, 0, bool(ins[k]))
         assert abs(g[0] - vals[k]) < 1e-14 and np.abs(np.array(g[1:]) - grads[k]).max() < 1e-12
     assert ep.kernel_id("Wendland") == 2 and ep.kernel_id(1) == 1
     with pytest.raises(Exception):
         ep.kernel_id("gauss")
-    br2, gR, gRi, gW, w, F1 = ep.radial_tables("cubic")
+    br2, gR, gRi, gW, w, F1 = et.radial_tables("cubic")
     assert gR.shape == (2, 9) and F1 == pytest.approx(1.0 / (4.0 * np.pi), rel=1e-14)
 
 

@@ -28,10 +28,26 @@ _np_segment_distance = npi.point_segment_distance
 # ---------------------------------------------------------------------------------------------
 # helpers
 # ---------------------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def closest_on_triangle(px, py, pz, a, b, c):
+    """D.closest_on_triangle9 with the corners as rows."""
+    return D.closest_on_triangle9(px, py, pz, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+
+
+@numba.njit(cache=True)
+def segment_distance2(p, a, b):
+    return D._seg9(p[0], p[1], p[2], a[0], a[1], a[2], b[0], b[1], b[2])[0]
+
+
+@numba.njit(cache=True)
+def ray_distance2(p, a, u):
+    return D._ray2(p[0], p[1], p[2], a[0], a[1], a[2], u[0], u[1], u[2])
+
+
 def _tri_batch(p, a, b, c):
     out = np.empty((len(p), 6))
     for i in range(len(p)):
-        out[i] = D.closest_on_triangle(p[i, 0], p[i, 1], p[i, 2], a[i], b[i], c[i])
+        out[i] = closest_on_triangle(p[i, 0], p[i, 1], p[i, 2], a[i], b[i], c[i])
     return out
 
 
@@ -163,29 +179,16 @@ def test_triangle_kernel_degenerate(kind):
             assert np.max(d / np.sqrt(scale2[sel])) < 1e-13
 
 
-def test_segment_ray_sector_match_numpy():
+def test_segment_ray_match_numpy():
     n = 20000
     p, a, b = (RNG.normal(size=(n, 3)) for _ in range(3))
     b[:100] = a[:100]  # zero-length segments
     p[100:200] = a[100:200]
     u = _unit(RNG.normal(size=(n, 3)))
-    seg = np.array([D.segment_distance2(p[i], a[i], b[i]) for i in range(n)])
+    seg = np.array([segment_distance2(p[i], a[i], b[i]) for i in range(n)])
     np.testing.assert_allclose(seg, _np_segment_distance(p, a, b) ** 2, rtol=1e-14, atol=1e-14)  # coordinates O(1)
-    ray = np.array([D.ray_distance2(p[i], a[i], u[i]) for i in range(n)])
+    ray = np.array([ray_distance2(p[i], a[i], u[i]) for i in range(n)])
     np.testing.assert_allclose(ray, npi.ray_distance(p, a, u) ** 2, rtol=1e-14, atol=1e-14)  # coordinates O(1)
-    # also accepts tuples
-    assert D.segment_distance2(tuple(p[0]), tuple(a[0]), tuple(b[0])) == seg[0]
-    # sectors, convex and reflex, up to the full plane
-    nrm = _unit(RNG.normal(size=(n, 3)))
-    r0 = _unit(np.cross(nrm, RNG.normal(size=(n, 3))))
-    ang = RNG.uniform(0.01, 2 * np.pi, n)
-    ang[:50] = 2 * np.pi
-    e2 = np.cross(nrm, r0)
-    r1 = r0 * np.cos(ang)[:, None] + e2 * np.sin(ang)[:, None]
-    sec = np.array([D.sector_distance2(p[i], a[i], r0[i], r1[i], nrm[i], ang[i]) for i in range(n)])
-    ref = npi.sector_distance(p, a, r0, r1, nrm, ang) ** 2
-    np.testing.assert_allclose(sec, ref, rtol=1e-14, atol=1e-14)  # coordinates O(1)
-    assert np.any(ang > np.pi) and np.any(ang < np.pi)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -281,7 +284,7 @@ def _check_nearest(V, F, X, bvh):
         face, dist2, region, k, qx, qy, qz = TI._nearest(*bvh, V, F, x, np.inf)
         assert dist2 == d2  # same kernel: the minimum is bitwise the same
         if face != f:  # a tie
-            ref = D.closest_on_triangle(x[0], x[1], x[2], V[F[face, 0]], V[F[face, 1]], V[F[face, 2]])
+            ref = closest_on_triangle(x[0], x[1], x[2], V[F[face, 0]], V[F[face, 1]], V[F[face, 2]])
             assert ref[0] == d2
         assert abs((x[0] - qx) ** 2 + (x[1] - qy) ** 2 + (x[2] - qz) ** 2 - dist2) <= 1e-15 * max(1.0, dist2)
 

@@ -1,35 +1,27 @@
-"""Jitted scalar point-feature geometry for the runtime (numba ``njit(cache=True)``).
+"""Jitted scalar point-feature geometry for the runtime: the closest point of a triangle, the
+distances of a point to a segment and a ray, and a vertex cone's per-sector distances.
 
-Argument forms.  Every "point" or "vector" argument named ``p``, ``a``, ``b``, ``c``, ``u``,
-``n``, ``r0``, ``r1``, ``apex`` is anything numba can index with ``[0]``, ``[1]``, ``[2]``: a
-1-D float64 array of length 3 (a row view such as ``V[F[f, 0]]`` or ``edge_points[e, 1]``
-costs nothing inside njit code) or a homogeneous 3-tuple of floats.  ``closest_on_triangle``
-takes the query point as three scalars because callers usually loop over many triangles
-for one point; :func:`closest_on_triangle9` is the all-scalar form used by the BVH.
+Points and vectors are passed as scalars (``x0, x1, x2``) or as 3-element rows of the model's
+arrays, which cost nothing inside njit code.
 
-Conventions are those of the numpy versions in :mod:`sphprep.index` (and they agree with
+Conventions are those of the numpy versions in :mod:`sphprep.geometry` (and they agree with
 them to rounding, see tests/test_runtime_index.py):
 
 - triangle feature codes: region 0 = face interior, 1 = edge k (corner k -> corner k+1),
   2 = corner k; Voronoi-region test of Ericson, Real-Time Collision Detection §5.1.5, with
   ties going to the corner regions first, then the edges (ab, ca, bc), then the face;
 - a segment is clamped to its end points; a ray is ``apex + t u``, t >= 0, u unit;
-- a sector is the part of the plane through ``apex`` with unit normal ``n`` swept
-  counter-clockwise about n from unit ray r0 through ``angle`` in (0, 2 pi] (reflex allowed).
+- a sector is the part of the plane through a cone's apex swept counter-clockwise about its
+  facet's normal from one ray to the next (reflex allowed).
 
-All functions return SQUARED distances.  None of them produces NaN for finite input, also
-for degenerate (zero-area, collinear, coincident-corner) triangles and zero-length segments.
+All distances are SQUARED.  None of them is NaN for finite input, also for degenerate
+(zero-area, collinear, coincident-corner) triangles and zero-length segments.
 """
 from __future__ import annotations
-
-import math
 
 import numba
 
 from .jit import inlined, inner
-
-TWO_PI = 2.0 * math.pi
-
 
 @inner
 def _seg9(px, py, pz, ax, ay, az, bx, by, bz):
@@ -77,7 +69,8 @@ SLIVER = 1e-8
 
 @numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def closest_on_triangle9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
-    """All-scalar form of :func:`closest_on_triangle`; returns (dist2, region, k, qx, qy, qz)."""
+    """Closest point q of triangle (a, b, c) to p: (dist2, region, k, qx, qy, qz), the squared distance,
+    the feature (0 face, 1 edge k from corner k to k+1, 2 corner k) and q."""
     abx, aby, abz = bx - ax, by - ay, bz - az
     acx, acy, acz = cx - ax, cy - ay, cz - az
     nx, ny, nz = aby * acz - abz * acy, abz * acx - abx * acz, abx * acy - aby * acx
@@ -156,24 +149,6 @@ def closest_on_triangle9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     return dx * dx + dy * dy + dz * dz, region, k, qx, qy, qz
 
 
-@numba.njit(cache=True, no_cfunc_wrapper=True)
-def closest_on_triangle(px, py, pz, a, b, c):
-    """Closest point of triangle (a, b, c) to the point (px, py, pz).
-
-    ``a``, ``b``, ``c``: length-3 float arrays (or 3-tuples).  Returns
-    ``(dist2, region, k, qx, qy, qz)``: squared distance, feature (0 face, 1 edge k from corner
-    k to k+1, 2 corner k) and the closest point q.
-    """
-    return closest_on_triangle9(px, py, pz, a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
-
-
-@numba.njit(cache=True, no_cfunc_wrapper=True)
-def segment_distance2(p, a, b):
-    """Squared distance from p to the segment [a, b] (a zero-length segment is the point a)."""
-    d2, _, _, _, _ = _seg9(p[0], p[1], p[2], a[0], a[1], a[2], b[0], b[1], b[2])
-    return d2
-
-
 @inner
 def _ray2(px, py, pz, ax, ay, az, ux, uy, uz):
     rx, ry, rz = px - ax, py - ay, pz - az
@@ -184,32 +159,7 @@ def _ray2(px, py, pz, ax, ay, az, ux, uy, uz):
     return dx * dx + dy * dy + dz * dz
 
 
-@numba.njit(cache=True, no_cfunc_wrapper=True)
-def ray_distance2(p, apex, u):
-    """Squared distance from p to the ray apex + t u, t >= 0 (u unit)."""
-    return _ray2(p[0], p[1], p[2], apex[0], apex[1], apex[2], u[0], u[1], u[2])
-
-
-@numba.njit(cache=True, no_cfunc_wrapper=True)
-def sector_distance2(p, apex, r0, r1, n, angle):
-    """Squared distance from p to the infinite planar sector (apex, r0 -> r1 about n, angle)."""
-    rx, ry, rz = p[0] - apex[0], p[1] - apex[1], p[2] - apex[2]
-    nx, ny, nz = n[0], n[1], n[2]
-    ux, uy, uz = r0[0], r0[1], r0[2]
-    d = rx * nx + ry * ny + rz * nz
-    ex, ey, ez = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux  # n x r0
-    phi = math.atan2(rx * ex + ry * ey + rz * ez, rx * ux + ry * uy + rz * uz)
-    if phi < 0.0:
-        phi += TWO_PI
-    if phi <= angle:
-        return d * d
-    d0 = _ray2(p[0], p[1], p[2], apex[0], apex[1], apex[2], ux, uy, uz)
-    d1 = _ray2(p[0], p[1], p[2], apex[0], apex[1], apex[2], r1[0], r1[1], r1[2])
-    return d0 if d0 < d1 else d1
-
-
-__all__ = ["closest_on_triangle", "closest_on_triangle9", "segment_distance2", "ray_distance2",
-           "sector_distance2"]
+__all__ = ["closest_on_triangle9", "cone_features"]
 
 
 @inlined  # one call site, in a loop

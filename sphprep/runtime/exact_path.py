@@ -2,7 +2,9 @@
 
 This is the numba port of the closed-form per-triangle integral of the exact reference
 (``sphprep.exact.reference``, DESIGN §6), for the particles the tables cannot serve.  It
-stands alone: it imports only numpy, numba, math, ``sphprep.errors`` and the compile options (``jit``).
+stands alone: it imports only numpy, math, ``sphprep.errors`` and the compile options (``jit``).
+Entry points for numpy callers (one triangle, a point over a triangle list, a whole mesh) are in
+``sphprep.tools.exact_triangles``.
 
 Definitions (h = support radius; all lengths are scaled by 1/h inside).  For a closed,
 consistently oriented mesh whose face normals n_t = unit((b - a) x (c - a)) point into the
@@ -47,14 +49,14 @@ units of h; d = 0 exactly included): there the sign of d is taken as ``side``, s
 ind(x) and the jump of R_t agree for a point on the face.  A reliably computed sign of d is never
 overridden: near an edge R_t depends on d / l (l the foot's distance from the edge line), and a
 point of the fluid can lie behind the plane of one of an edge's faces.  A per-triangle side cannot give the limit at a point exactly on an edge or a vertex (the
-limit there depends on the neighbours); :func:`solid_fraction` handles points within
+limit there depends on the neighbours); :func:`solid_fraction9` handles points within
 ``tau`` = 1e-11 h + 16 eps |x|_inf of the surface itself, as the reference does: the mean of the
 values at x ± eta N (eta = 100 tau, N the angle-weighted pseudo-normal of the nearest features),
 which is the continuous value of gamma' to O(eta^2), whatever ``inside`` says.
 
 Rounding near edges: as in the reference, each edge's quantities come from the point's
 perpendicular offset from the edge line taken at the edge's corner nearer to the point (ties
-broken by vertex id, or lexicographically by coordinates in :func:`triangle_term`), so the two
+broken by vertex id, or lexicographically by coordinates for a lone triangle), so the two
 triangles of an edge see the point at bitwise the same place and their large terms cancel.
 """
 from __future__ import annotations
@@ -62,16 +64,13 @@ from __future__ import annotations
 import math
 from decimal import Decimal, localcontext
 
-import numba
 import numpy as np
-from numba import prange
 
 from sphprep.errors import SphprepError
 
-from .jit import CONTRACT, inlined_fused, inner_fused
+from .jit import inlined_fused, inner_fused
 
-__all__ = ["KERNEL_IDS", "kernel_id", "radial_tables", "triangle_term", "triangle_term_scalar",
-           "solid_fraction", "solid_fraction_batch"]
+__all__ = ["KERNEL_IDS", "kernel_id", "triangle_sum9", "solid_fraction9"]
 
 #: kernel name -> id used by the compiled functions
 KERNEL_IDS = {"poly6": 0, "cubic": 1, "wendland": 2}
@@ -222,18 +221,6 @@ QUADRATURE = np.array([
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
 #: below about 1e-13 (|num, den| against the operands' size, see _in_ball); near an edge it is not
 _VOS_CLEAR2 = 1e-5
-
-
-def radial_tables(kernel):
-    """The arrays the compiled code uses for one kernel (name or id), as a tuple of copies:
-
-    (break radii squared (nb,), G_R coefficients (nb, 9) of r^0..r^8, G_R's 1/r coefficient (nb,),
-    G_W coefficients (nb, 9), W coefficients (nb, 9), F(1)).  h = 1; piece p covers
-    [sqrt(br2[p-1]), sqrt(br2[p])].
-    """
-    kid = kernel_id(kernel)
-    br, w, gR, gRi, gW, f1, _, _ = _build(kid)
-    return br ** 2, gR.copy(), gRi.copy(), gW.copy(), w.copy(), float(f1)
 
 
 # ---------------------------------------------------------------------------------------
@@ -778,43 +765,6 @@ def _span(ell, t0, t1):
 
 
 # ---------------------------------------------------------------------------------------
-# public per-triangle API
-# ---------------------------------------------------------------------------------------
-@inner_fused
-def _lexless(p0, p1, p2, q0, q1, q2):
-    if p0 != q0:
-        return p0 < q0
-    if p1 != q1:
-        return p1 < q1
-    return p2 < q2
-
-
-@inner_fused
-def triangle_term_scalar(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, h, kernel_id, side):
-    """:func:`triangle_term` on 12 scalars (x, a, b, c); same result."""
-    invh = 1.0 / h
-    lt01 = _lexless(a0, a1, a2, b0, b1, b2)
-    lt12 = _lexless(b0, b1, b2, c0, c1, c2)
-    lt20 = _lexless(c0, c1, c2, a0, a1, a2)
-    R, Wt, n0, n1, n2, _ = _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kernel_id, side,
-                                lt01, lt12, lt20)
-    s = -Wt * invh
-    return R, s * n0, s * n1, s * n2
-
-
-@numba.njit(cache=True, fastmath=CONTRACT)
-def triangle_term(x, a, b, c, h, kernel_id, side):
-    """One triangle's (R_t, gx, gy, gz): R_t(x) and its contribution -n_t ∫_{t ∩ ball} W dA to
-    grad gamma' (1/length).  x, a, b, c: length-3 float64 arrays (triangle a, b, c with the fluid
-    on the side of (b - a) x (c - a)); h support radius; kernel_id 0 poly6, 1 cubic, 2 wendland;
-    side +1.0 (fluid) / -1.0 (solid): the side whose limit is taken when x lies within rounding
-    of the triangle's plane.  Exactly (0, 0, 0, 0) for a triangle farther than h.
-    """
-    return triangle_term_scalar(x[0], x[1], x[2], a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2],
-                                h, kernel_id, side)
-
-
-# ---------------------------------------------------------------------------------------
 # sums over triangles, points on the surface
 # ---------------------------------------------------------------------------------------
 @inner_fused
@@ -977,7 +927,10 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
 
 @inner_fused
 def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
-    """:func:`solid_fraction` with the point as three scalars."""
+    """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x = (x0, x1, x2) from the triangles
+    F[ids[:n_ids]] (a superset of those within h is fine) plus the indicator ind = 1 if ``inside``
+    (x in the solid) else 0.  Points within ~1e-11 h of the surface get the continuous two-sided
+    value (``inside`` is then irrelevant)."""
     ind = 1.0 if inside else 0.0
     side = -1.0 if inside else 1.0
     R, g0, g1, g2, best = triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side)
@@ -1007,53 +960,3 @@ def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
             eta *= 10.0
     # a surface folded onto itself within 1e-4 h: the one-sided value
     return ind + R, g0, g1, g2
-
-
-@numba.njit(cache=True, fastmath=CONTRACT)
-def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
-    """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x (length-3 float64) from the triangles
-    F[tri_ids[:n_tri]] (faces (M,3) int64 of vertices V (N,3) float64; a superset of those within
-    h is fine) plus the indicator ind = 1 if ``inside`` (x in the solid) else 0.  Points within
-    ~1e-11 h of the surface get the continuous two-sided value (``inside`` is then irrelevant).
-    """
-    return solid_fraction9(x[0], x[1], x[2], tri_ids, n_tri, V, F, h, kernel_id, inside)
-
-
-@numba.njit(cache=True, parallel=True, fastmath=CONTRACT)
-def solid_fraction_batch(points, V, F, h, kernel_id, inside_flags):
-    """(gamma' (P,), grad gamma' (P,3)) at points (P,3) float64, brute force over all faces (tests,
-    bench), with a bounding-sphere rejection; ``inside_flags`` (P,) bool: the solid indicator of
-    each point; ``kernel_id`` an int (see :func:`kernel_id`)."""
-    P = points.shape[0]
-    M = F.shape[0]
-    cen = np.empty((M, 3))
-    crad = np.empty(M)
-    for t in prange(M):
-        r2 = 0.0
-        for k in range(3):
-            cen[t, k] = (V[F[t, 0], k] + V[F[t, 1], k] + V[F[t, 2], k]) / 3.0
-        for c in range(3):
-            q = 0.0
-            for k in range(3):
-                q += (V[F[t, c], k] - cen[t, k]) ** 2
-            r2 = max(r2, q)
-        crad[t] = math.sqrt(r2) * (1.0 + 1e-12) + 1e-300
-    vals = np.empty(P)
-    grads = np.empty((P, 3))
-    for c in prange((P + 63) // 64):  # 64 points a chunk, each chunk its own list of candidates
-        ids = np.empty(M, np.int64)
-        for p in range(64 * c, min(P, 64 * c + 64)):
-            x0, x1, x2 = points[p, 0], points[p, 1], points[p, 2]
-            n = 0
-            for t in range(M):
-                dx, dy, dz = x0 - cen[t, 0], x1 - cen[t, 1], x2 - cen[t, 2]
-                lim = h + crad[t]
-                if dx * dx + dy * dy + dz * dz < lim * lim:
-                    ids[n] = t
-                    n += 1
-            v, g0, g1, g2 = solid_fraction9(x0, x1, x2, ids, n, V, F, h, kernel_id, inside_flags[p])
-            vals[p] = v
-            grads[p, 0] = g0
-            grads[p, 1] = g1
-            grads[p, 2] = g2
-    return vals, grads
