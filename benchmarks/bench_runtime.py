@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -250,6 +251,24 @@ def tank_section(quick, threads):
            floor_band_Mparticles_per_s=n / t_wall / 1e6, floor_max_error=err)
 
 
+def machine_section(quick, threads):
+    """What the figures were measured on: absolute times differ by 3x between the machines this
+    benchmark has run on, and the ratios by up to 1.4x (the exact path is compute-bound, the numpy
+    reference much less)."""
+    cpu = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() in ("model name", "cpu family", "model", "cpu MHz") and key.strip() not in cpu:
+                cpu[key.strip()] = value.strip()
+    except OSError:
+        cpu["model name"] = platform.processor() or platform.machine()
+    import numba
+    report("machine", cpu.get("model name", "?"), cpu_family=cpu.get("cpu family", "?"), cpu_model=cpu.get("model", "?"),
+           MHz=cpu.get("cpu MHz", "?"), cores=os.cpu_count(), threads=threads, numba=numba.__version__,
+           numpy=np.__version__, python=platform.python_version())
+
+
 SECTIONS = {"box": box_section, "real": real_section, "exact": exact_section, "memory": memory_section,
             "compile": compile_section, "tank": tank_section}
 
@@ -262,6 +281,7 @@ def main(argv=None):
     ap.add_argument("--only", nargs="*", choices=sorted(SECTIONS))
     args = ap.parse_args(argv)
     print("| section | case | figures |\n| --- | --- | --- |")
+    machine_section(args.quick, args.threads)
     for name in args.only or SECTIONS:
         SECTIONS[name](args.quick, args.threads)
     out = Path(args.out)
