@@ -136,6 +136,36 @@ def test_thin_plates_with_rims_and_corners_are_exact_with_generic_tables(thickne
     assert np.all(path[near_corner & (r.gamma > 0) & (r.gamma < 1)] != FAR)
 
 
+@pytest.mark.parametrize("tables", ["generic", "scene"])
+def test_a_machined_part_mixes_the_table_and_exact_paths_exactly(tables):
+    """A box with a cylindrical bore (manifold3d's difference, 24 sides) at h = 0.3, with particles
+    packed at the bore's rims and on them: the box's faces, edges and corners take the table path.
+    With generic tables the 48 rim vertices (a plane and two facets of the bore, each shape its own)
+    have no table and their particles take the exact path; with scene tables they have tables, and
+    the particles that see many of the bore's facets take the exact path by cost (measured: 2637
+    and 2269 of 4370 exact, errors 5.6e-16 there, 4.7e-7 and 1.2e-6 overall; fuzzed on seven such
+    parts, 1.7e-6 at most, the vertex tables' own error 2.7e-6)."""
+    import manifold3d
+
+    part = manifold3d.Manifold.cube([2.0, 1.5, 1.0], True) - manifold3d.Manifold.cylinder(2.0, 0.4, 0.4, 24, True)
+    m = part.to_mesh()
+    sc = prepare_mesh(trimesh.Trimesh(np.asarray(m.vert_properties)[:, :3], np.asarray(m.tri_verts), process=False),
+                      h=H)
+    b = boundary_for(sc, bake_tables(H, scene=sc) if tables == "scene" else None)
+    rng = np.random.default_rng(7)
+    rim = sc.vertices[np.abs(np.linalg.norm(sc.vertices[:, :2], axis=1) - 0.4) < 1e-6]
+    assert len(rim) == 48
+    near_rim = rim[rng.integers(0, len(rim), 1500)] + rng.normal(0.0, 0.3 * H, (1500, 3))
+    on_rim = rim[rng.integers(0, len(rim), 200)] + rng.normal(0.0, 1e-9 * H, (200, 3))
+    pts = np.vstack([band_points(sc, H, 2500, seed=7), near_rim, on_rim, feature_points(sc)])
+    err, gerr, r = errors(b, sc, pts)
+    path = r.diagnostics["path"]
+    exact = path == EXACT
+    assert exact.sum() > 1000 and (path == TABLE).sum() > 1000
+    assert err[exact].max() <= EXACT_TOL and gerr[exact].max() <= 10 * EXACT_TOL
+    assert err.max() <= 1e-5 and gerr.max() <= 2e-4
+
+
 def test_thin_plate_slab_closed_form():
     """Above, below and inside the middle of a plate of thickness h/3: gamma' = S1(d_top) + S1(d_bottom) - 1,
     to rounding where a sheet is seen from behind (exact path), to the plane table's error elsewhere."""
