@@ -529,7 +529,8 @@ def close_edges(edge_points, edge_vertices, h, budget: int = 5_000_000):
 
 
 def support_warnings(vertices, faces, features: Features, open_edges, h: float) -> list[str]:
-    """What the evaluator handles only approximately at support radius h (docs/method.md §5); one line each.
+    """Where the runtime needs its slower exact path at support radius h, or the mesh is outside the model
+    (open edges); one line each (docs/method.md §5, §7, §8).
 
     Rules: thin walls (see :func:`thin_walls`); shared edges closer than h that
     share no vertex; facets with area below (h/2)^2 (curved or finely
@@ -544,7 +545,8 @@ def support_warnings(vertices, faces, features: Features, open_edges, h: float) 
         out.append(
             f"thin walls: {len(thin)} facets have another sheet of the surface less than h = {h:g} behind them "
             f"(thinnest {thickness[k]:.4g} = {thickness[k] / h:.3g} h, facet {k} at {format_point(where[k])}); "
-            "the evaluator is not exact where the sphere reaches a second sheet (docs/method.md §5)")
+            "the runtime stays exact there (the sheet rule), and particles that see the second sheet from behind take "
+            "its slower exact path (docs/method.md §5, §7)")
     count, exact, closest, (a, b) = close_edges(features.edge_points, features.edge_vertices, h)
     if count > 0 or (not exact and np.isfinite(closest)):
         how_many = f"{count}" if exact else f"at least {max(count, 1)} (not all enumerated)"
@@ -552,7 +554,9 @@ def support_warnings(vertices, faces, features: Features, open_edges, h: float) 
         out.append(
             f"close features: {how_many} pairs of shared edges without a common vertex are closer than h = {h:g} "
             f"({found} {closest:.4g} = {closest / h:.3g} h: edges {a} and {b} near "
-            f"{format_point(features.edge_points[a].mean(axis=0))})")
+            f"{format_point(features.edge_points[a].mean(axis=0))}); particles that reach both stay exact through the "
+            "sheet rule, or take the runtime's slower exact path with two vertices in reach or a sheet seen from "
+            "behind (docs/method.md §5, §7)")
     small_limit = (0.5 * h) ** 2
     small = np.flatnonzero(features.facet_area < small_limit)
     if len(small):
@@ -560,11 +564,12 @@ def support_warnings(vertices, faces, features: Features, open_edges, h: float) 
         out.append(
             f"small facets: {len(small)} of {n_facets} facets have area below (h/2)^2 = {small_limit:.4g} "
             f"(smallest {features.facet_area[k]:.4g}, facet {k}); a curved or finely tessellated surface: many "
-            "vertices inside one sphere, each needing its own residual table (docs/method.md §5)")
+            "vertices inside one sphere, each with a shape of its own: generic tables have none for them, and those "
+            "particles take the runtime's slower exact path (docs/method.md §7)")
     if len(open_edges):
         length = np.linalg.norm(vertices[open_edges[:, 0]] - vertices[open_edges[:, 1]], axis=1)
         k = int(np.argmax(length))
         out.append(
             f"open edges: {len(open_edges)} boundary edges (longest {length[k]:.4g} at "
-            f"{format_point(vertices[open_edges[k]].mean(axis=0))}) are outside the model at any h (docs/method.md §5)")
+            f"{format_point(vertices[open_edges[k]].mean(axis=0))}) are outside the model at any h (docs/method.md §8)")
     return out

@@ -515,7 +515,7 @@ def clean_mesh(raw: RawMesh, fluid: str = "outside", weld_tol: float | None = No
                 "--allow-open (allow_open=True) to keep them as open edges")
         warnings.append(
             f"open mesh: {len(open_edges)} boundary edges in {where}; open edges are outside the model "
-            "(docs/method.md §5) and bodies with holes are oriented by their signed volume, which may be wrong")
+            "(docs/method.md §8) and bodies with holes are oriented by their signed volume, which may be wrong")
 
     body_open = np.zeros(n_bodies, dtype=bool)
     if len(open_ids):
