@@ -236,6 +236,29 @@ def test_icosphere_what_is_left_out_at_a_given_tol():
     assert rb.vertex_support(rb.model_of(sc, t)).max() == 0.0
 
 
+def test_crowded_vertices_get_no_table_and_their_particles_stay_exact():
+    """An icosphere whose edges (0.16 to 0.19) are shorter than h = 0.2: every vertex has another within
+    h, so a scene bake leaves all 42 to the exact path, with a note, and the runtime stays exact. At
+    0.75 h none is crowded (tests/test_runtime.py bakes every shape with crowded_vertex=0)."""
+    from sphprep.exact import reference
+    from sphprep.facade import boundary_for
+
+    sc, t = _scene_bake(meshgen.icosphere(1, radius=0.3))
+    assert t.info["scene"]["vertices_left_out"] == t.info["scene"]["vertices_crowded"] == 42
+    assert not any(k.startswith("vertices/") for k in t.entries)
+    assert np.all(t.scene_map["vertex_shape"] == -1)
+    assert any(n.startswith("vertex shape tables for 42 vertices closer than 1 h") for n in t.left_out)
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(1500, 3))
+    x = d / np.linalg.norm(d, axis=1)[:, None] * rng.uniform(0.3 - H, 0.3 + H, (1500, 1))
+    r = boundary_for(sc, t).evaluate(x, diagnostics=True)
+    assert np.all(r.diagnostics["path"][(r.gamma > 0) & (r.gamma < 1)] == 2)
+    assert np.abs(r.gamma - reference.gamma(sc, x, H)).max() < 1e-9
+    # the spacing is 0.8 to 0.95 h: at 0.75 h no vertex is crowded
+    assert not bake._crowded_vertices(np.asarray(sc.vertex_position).reshape(-1, 3), 0.75 * H).any()
+    assert bake._crowded_vertices(np.asarray(sc.vertex_position).reshape(-1, 3), 1.0 * H).all()
+
+
 def test_scenes_without_shared_vertices_or_edges():
     # an open square tube: four shared edges, no vertex where three facets meet
     v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)

@@ -342,7 +342,7 @@ def test_a_sharp_vertex_residual_is_added_only_where_the_surface_is_its_cone():
     mesh = trimesh.boolean.union(boxes, engine="manifold")
     h = 0.15 * float(np.ptp(mesh.vertices, axis=0).max())
     sc = prepare_mesh((mesh.vertices, mesh.faces), fluid="outside", h=h)
-    tables = bake_tables(h, scene=sc, progress=None)
+    tables = bake_tables(h, scene=sc, progress=None, crowded_vertex=0.0)  # a table for every shape
     b = Boundary(sc, tables, max_table_error=np.inf)  # the sharp tables too (they record up to 1.9e-4)
     m = b.model
     v = int(np.argmax(m.vertex_reach))

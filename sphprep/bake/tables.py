@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from sphprep._version import __version__
 from sphprep.bake.spline import EdgeLookup, GridStack, PlaneLookup, bspline_prefilter
@@ -70,6 +71,12 @@ SUPPORT_MARGIN = 0.01
 SUPPORT_ROUND = 0.01
 #: residuals below this everywhere get no table even without ``tol`` (numerically zero)
 LEAVE_OUT_FLOOR = 1e-12
+#: scene bakes: a non-orthogonal shared vertex closer than this (units of h) to another shared vertex
+#: gets no table. Over much of its reach (at least 1 h) a particle has the other vertex in reach too,
+#: which sends it to the exact path (docs/method.md §7, step 4), so the table would seldom be read; the
+#: rest take the exact path for want of it. Finely tessellated (curved) regions would otherwise bake a
+#: table per vertex: a tank with a 32-segment sphere in it at h = 0.12, 248 shapes at about 20 s each.
+CROWDED_VERTEX = 1.0
 
 #: scene bakes: the error the grouping of betas and vertex shapes may add to a lookup, as a share of
 #: the tables' error budget (``tol``, or DEFAULT_ERROR_BUDGET: the max error of the default tables,
@@ -702,7 +709,8 @@ def _load_scene_arg(scene) -> tuple[Any, str]:
 def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None = None,
                 resolution=None, storage: str = "float64",
                 validation: int = DEFAULT_VALIDATION, seed: int = 0, beta_tol: float | None = None,
-                shape_tol: float | None = None, progress: Progress | None = None) -> Tables:
+                shape_tol: float | None = None, progress: Progress | None = None,
+                crowded_vertex: float = CROWDED_VERTEX) -> Tables:
     """Bake generic tables (``scene=None``) or the tables one scene needs, validated against exact blocks.
 
     ``h`` is recorded (tables are in units of h). ``scene`` is a Scene or a scene
@@ -713,7 +721,9 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
     ("float64" or "float32"); validation evaluates the stored (rounded) coefficients. ``validation`` random off-grid points per table, drawn with
     ``seed``. Scene bakes: edges whose betas differ by at most ``beta_tol``
     (radians, chained) share a slice, vertices whose cones agree within
-    ``shape_tol`` share a table. ``progress(label, done, total)`` is called
+    ``shape_tol`` share a table; a non-orthogonal vertex closer than
+    ``crowded_vertex`` h to another shared vertex gets no table (0: every shape
+    gets one; see :data:`CROWDED_VERTEX`). ``progress(label, done, total)`` is called
     while baking. Refusals are SphprepError.
     """
     t0 = time.perf_counter()
@@ -727,7 +737,7 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
             raise SphprepError(f"tol must be a positive number, got {tol}")
     if int(validation) < 100:
         raise SphprepError("validation needs at least 100 sample points")
-    for name, val in (("beta_tol", beta_tol), ("shape_tol", shape_tol)):
+    for name, val in (("beta_tol", beta_tol), ("shape_tol", shape_tol), ("crowded_vertex", crowded_vertex)):
         if val is not None and not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val >= 0):
             raise SphprepError(f"{name} must be a finite number >= 0, got {val!r}")
     res = dict(DEFAULT_RESOLUTION)
@@ -746,7 +756,8 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
     if scene_obj is None:
         _bake_generic(ctx, tables, plane, res, tol, notes)
     else:
-        _bake_scene(ctx, tables, plane, res, tol, notes, scene_obj, scene_sha, beta_tol, shape_tol)
+        _bake_scene(ctx, tables, plane, res, tol, notes, scene_obj, scene_sha, beta_tol, shape_tol,
+                    float(crowded_vertex))
     tables.left_out = notes
     tables.info.update(seconds=time.perf_counter() - t0, resolution={k: v for k, v in res.items()},
                        validation=int(validation), seed=int(seed), baked_with=__version__)
@@ -794,7 +805,15 @@ def _bake_generic(ctx, tables, plane, res, tol, notes):
                  "vertices (box corners, L/step saddles); bake with --scene for the others")
 
 
-def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol, shape_tol):
+def _crowded_vertices(position: np.ndarray, radius: float) -> np.ndarray:
+    """Per shared vertex: another shared vertex lies closer than ``radius``."""
+    if len(position) < 2:
+        return np.zeros(len(position), dtype=bool)
+    dist, _ = cKDTree(position).query(position, k=2)
+    return dist[:, 1] < radius
+
+
+def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol, shape_tol, crowded_vertex):
     tables.scope = "scene"
     tables.scene_fingerprint = str(getattr(scene, "fingerprint", ""))
     tables.scene_sha256 = scene_sha
@@ -828,6 +847,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
     vertex_support = np.zeros(n_vertices)
     rotation = np.tile(np.eye(3), (n_vertices, 1, 1))
     shape_info = []
+    n_crowded = 0
     shape_dev = 0.0
     if n_vertices == 0:
         notes.append("vertex tables: the scene has no shared vertices")
@@ -838,6 +858,8 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         vedges = np.asarray(scene.vertex_edges)
         convex_all = np.asarray(scene.edge_convex, dtype=bool)
         floor = tol if tol is not None else LEAVE_OUT_FLOOR
+        crowded = _crowded_vertices(np.asarray(scene.vertex_position, dtype=np.float64).reshape(-1, 3),
+                                    crowded_vertex * tables.h)
         kept = []
         left = 0
         orthogonal = 0
@@ -848,6 +870,9 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
                 # a box corner or saddle: the octant table serves it, finer than a shape table at the
                 # same bake time (5e-7 against 3e-6 to 1.2e-5 at the default resolutions)
                 orthogonal += members
+                continue
+            if crowded[shape_of == k].all():
+                n_crowded += members
                 continue
             problem = cone_problem(rays, normals)
             if problem is not None:
@@ -889,6 +914,11 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
             shapes, res["vertex"] = _to_tol("vertex", res["vertex"], build, ctx, tol, notes)
             for e in shapes:
                 tables.entries[e.name] = e
+        if n_crowded:
+            left += n_crowded
+            notes.append(f"vertex shape tables for {n_crowded} vertices closer than {crowded_vertex:g} h to another "
+                         "shared vertex: not baked, their particles take the exact path (most have two vertices in "
+                         "reach, which sends them there anyway)")
         if orthogonal:
             _bake_octant_table(ctx, tables, res, tol, notes)
             notes.append(f"vertex shape tables for {orthogonal} orthogonal vertices (box corners, L/step saddles): "
@@ -901,6 +931,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         "vertex_shapes": int(shape_info[0]) if shape_info else 0,
         "vertex_shapes_tabulated": int(sum(k.startswith("vertices/") for k in tables.entries)),
         "vertices_left_out": int(shape_info[1]) if shape_info else 0,
+        "crowded_vertex": crowded_vertex, "vertices_crowded": int(n_crowded),
         "vertices_octant": int(shape_info[2]) if shape_info else 0,
         "beta_tol": beta_tol, "shape_tol": shape_tol,
         "grouping_budget": derived["budget"], "slope_bound": derived["slope_bound"],

@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from sphprep.errors import SphprepError
-from sphprep.bake import DEFAULT_VALIDATION, bake_tables
+from sphprep.bake import CROWDED_VERTEX, DEFAULT_VALIDATION, bake_tables
 from sphprep.cli import Progress
 from sphprep.h5io import check_writable
 
@@ -85,13 +85,16 @@ def report(tables, output: Path | None, seconds: float) -> dict:
 @click.option("--shape-tol", type=float, default=None,
               help="With --scene: vertices whose cones (rays and normals in their own frame) agree within this "
                    "share one table [default: derived from the error budget like --beta-tol; reported].")
+@click.option("--crowded-vertex", type=float, default=CROWDED_VERTEX, show_default=True, metavar="D",
+              help="With --scene: vertices closer than D h to another shared vertex (curved or finely tessellated "
+                   "regions) get no table and their particles take the exact path; 0 bakes a table for every shape.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Output file (default tables-KERNEL.h5, or SCENE-tables.h5 with --scene).")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--quiet", is_flag=True, help="No progress (a bar on a terminal, timestamped log lines on stderr otherwise).")
 def command(h, kernel, scene_path, tol, resolution, storage, validation, seed, beta_tol, shape_tol,
-            output, as_json, force, quiet):
+            crowded_vertex, output, as_json, force, quiet):
     """Bake the plane, edge and vertex tables into HDF5 and report their measured errors.
 
     Without --scene: generic tables valid for any geometry (plane S1, edge S2 over
@@ -110,7 +113,7 @@ def command(h, kernel, scene_path, tol, resolution, storage, validation, seed, b
         tables = bake_tables(h, kernel=kernel, scene=scene_path, tol=tol, resolution=list(resolution) or None,
                              storage=storage,
                              validation=DEFAULT_VALIDATION if validation is None else validation, seed=seed,
-                             beta_tol=beta_tol, shape_tol=shape_tol, progress=bar)
+                             beta_tol=beta_tol, shape_tol=shape_tol, progress=bar, crowded_vertex=crowded_vertex)
     finally:
         bar.close()
     tables.save(output, force=force)
