@@ -67,6 +67,18 @@ def errors(b, sc, pts, h=H):
     return np.abs(r.gamma - g), np.linalg.norm(r.gradient - gg, axis=1) * h, r
 
 
+def check_both_paths_exact(b, sc, pts, grad_tol):
+    """Over 1000 of ``pts`` on each path; the exact path to rounding, all of them to the tables' error
+    (gamma 1e-5, the gradient x h ``grad_tol``). Returns the result with diagnostics."""
+    err, gerr, r = errors(b, sc, pts)
+    path = r.diagnostics["path"]
+    exact = path == EXACT
+    assert exact.sum() > 1000 and (path == TABLE).sum() > 1000
+    assert err[exact].max() <= EXACT_TOL and gerr[exact].max() <= 10 * EXACT_TOL
+    assert err.max() <= 1e-5 and gerr.max() <= grad_tol
+    return r
+
+
 # ---- the exact path: what the tables cannot serve -------------------------------------------
 CURVED = {
     "icosphere-obstacle": (meshgen.icosphere(2), "outside"),
@@ -125,12 +137,8 @@ def test_thin_plates_with_rims_and_corners_are_exact_with_generic_tables(thickne
     # the band, plus particles packed around the rims and corners
     corners = sc.vertex_position[rng.integers(0, 8, 1500)] + rng.uniform(-H, H, (1500, 3))
     pts = np.vstack([band_points(sc, H, 3000, seed=thickness), corners, feature_points(sc)])
-    err, gerr, r = errors(b, sc, pts)
+    r = check_both_paths_exact(b, sc, pts, grad_tol=1e-4)
     path = r.diagnostics["path"]
-    exact = path == EXACT
-    assert exact.sum() > 1000 and (path == TABLE).sum() > 1000
-    assert err[exact].max() <= EXACT_TOL and gerr[exact].max() <= 10 * EXACT_TOL
-    assert err.max() <= 1e-5 and gerr.max() <= 1e-4
     # particles within h of a corner in the plate's xy footprint see all three joined sheets fold back
     near_corner = np.linalg.norm(pts[:, None, :2] - sc.vertex_position[None, :, :2], axis=2).min(axis=1) < 0.5 * t
     assert np.all(path[near_corner & (r.gamma > 0) & (r.gamma < 1)] != FAR)
@@ -158,12 +166,7 @@ def test_a_machined_part_mixes_the_table_and_exact_paths_exactly(tables):
     near_rim = rim[rng.integers(0, len(rim), 1500)] + rng.normal(0.0, 0.3 * H, (1500, 3))
     on_rim = rim[rng.integers(0, len(rim), 200)] + rng.normal(0.0, 1e-9 * H, (200, 3))
     pts = np.vstack([band_points(sc, H, 2500, seed=7), near_rim, on_rim, feature_points(sc)])
-    err, gerr, r = errors(b, sc, pts)
-    path = r.diagnostics["path"]
-    exact = path == EXACT
-    assert exact.sum() > 1000 and (path == TABLE).sum() > 1000
-    assert err[exact].max() <= EXACT_TOL and gerr[exact].max() <= 10 * EXACT_TOL
-    assert err.max() <= 1e-5 and gerr.max() <= 2e-4
+    check_both_paths_exact(b, sc, pts, grad_tol=2e-4)
 
 
 def test_thin_plate_slab_closed_form():

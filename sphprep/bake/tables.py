@@ -873,6 +873,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
                 continue
             if crowded[shape_of == k].all():
                 n_crowded += members
+                left += members
                 continue
             problem = cone_problem(rays, normals)
             if problem is not None:
@@ -915,7 +916,6 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
             for e in shapes:
                 tables.entries[e.name] = e
         if n_crowded:
-            left += n_crowded
             notes.append(f"vertex shape tables for {n_crowded} vertices closer than {crowded_vertex:g} h to another "
                          "shared vertex: not baked, their particles take the exact path (most have two vertices in "
                          "reach, which sends them there anyway)")
