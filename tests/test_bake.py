@@ -281,6 +281,9 @@ def test_bad_arguments_are_refused():
         bake.bake_tables(1.0, resolution="wedge=12")
     with pytest.raises(SphprepError, match="out of range"):
         bake.parse_resolution("octant=2")
+    for bad in (None, -1.0, float("nan")):
+        with pytest.raises(SphprepError, match="crowded_vertex must be a finite number >= 0"):
+            bake.bake_tables(1.0, crowded_vertex=bad)
     assert bake.parse_resolution(["edge=24x32", "octant=20,vertex=12"]) == {"edge": (24, 32), "octant": 20,
                                                                           "vertex": 12}
     sc = prepare_mesh(meshgen.box(), h=0.3)

@@ -738,7 +738,7 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
     if int(validation) < 100:
         raise SphprepError("validation needs at least 100 sample points")
     for name, val in (("beta_tol", beta_tol), ("shape_tol", shape_tol), ("crowded_vertex", crowded_vertex)):
-        if val is not None and not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val >= 0):
+        if (val is not None or name == "crowded_vertex") and not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val >= 0):
             raise SphprepError(f"{name} must be a finite number >= 0, got {val!r}")
     res = dict(DEFAULT_RESOLUTION)
     res.update(parse_resolution(resolution))
