@@ -166,7 +166,8 @@ def test_stale_temporary_files_of_the_same_target_are_removed_on_the_next_write(
 def test_unknown_kernel_hint_is_a_valid_command(tmp_path):
     import h5py
 
-    res = CliRunner().invoke(main, ["tables", "--h", "1", "--resolution", "plane=16", "-o", str(tmp_path / "t.h5")])
+    res = CliRunner().invoke(main, ["tables", "--h", "1", "--resolution", "plane=16,edge=6x6,octant=6,slice=6,vertex=6",
+                                   "--validation", "100", "-o", str(tmp_path / "t.h5")])
     if res.exit_code != 0:
         pytest.skip(f"cannot bake a small table here: {res.output}")
     with h5py.File(tmp_path / "t.h5", "r+") as f:

@@ -24,7 +24,8 @@ from sphprep.scene_file import ARRAY_FIELDS, read_scene
 
 FAST = dict(resolution="plane=16,edge=6x6,octant=6,slice=6,vertex=6", validation=100)
 #: every HEAD_STRIDE-th byte of the first HEAD bytes, then SAMPLE random positions beyond (per file);
-#: a changed file is read in a child process (0.4 s each), which bounds the default sample
+#: each changed file is read once (0.1 s, most of it h5py's per-dataset overhead), which bounds the
+#: default sample
 SAMPLE = int(os.environ.get("SPHPREP_FLIP_SAMPLE", "30"))
 HEAD = 700
 HEAD_STRIDE = int(os.environ.get("SPHPREP_FLIP_HEAD_STRIDE", "7"))
@@ -76,6 +77,7 @@ def _flip_all(path: Path, load, state, positions, tmp: Path) -> dict:
     tally = {"cases": 0, "refused": 0, "identical": 0, "other_exception": [], "wrong_success": [],
              "multi_line": []}
     victim = tmp / ("flip" + path.suffix)
+    expected = state(load(path))
     for pos in positions:
         data = bytearray(good)
         data[pos] ^= (1 << (pos % 8)) | 0x80 if pos % 3 else 0xFF
@@ -91,7 +93,7 @@ def _flip_all(path: Path, load, state, positions, tmp: Path) -> dict:
         except Exception as exc:  # noqa: BLE001 - what this test is about
             tally["other_exception"].append((int(pos), f"{type(exc).__name__}: {exc}"[:200]))
             continue
-        if _same(state(loaded), state(load(path))):
+        if _same(state(loaded), expected):
             tally["identical"] += 1
         else:
             tally["wrong_success"].append(int(pos))

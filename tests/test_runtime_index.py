@@ -6,6 +6,7 @@ winding number (docs/architecture.md, "Solid indicator far from the surface").
 """
 from __future__ import annotations
 
+import functools
 import inspect
 import pickle
 
@@ -532,18 +533,13 @@ def test_the_corner_test_before_the_vertex_query_gives_the_querys_answer(name):
     assert name == "torus" or (table.mean() > 0.3 and (a.diagnostics["vertices"] > 0).sum() > 100)
 
 
-@pytest.mark.parametrize("lists", [True, False])
-@pytest.mark.parametrize("shape", ["sphere", "box"])
-def test_particles_with_more_triangles_than_the_work_arrays_hold(shape, lists):
-    """A particle with more candidate triangles than the work arrays hold (256 at first) makes the
-    evaluator grow them and resume at that particle (algorithm.GROW): the answer is the exact
-    reference's, on the exact path (a fine sphere) and the table path (a box whose faces are split
-    into thousands of coplanar triangles), from the near cells' lists and from the BVH alone."""
+@functools.lru_cache(maxsize=None)
+def _many_triangles(shape: str):
+    """(scene, tables, h) of a fine sphere or of a box whose faces are split into many triangles,
+    shared by the two variants of the test below (the scene bake is most of their time)."""
     import trimesh
     import sphprep
-    from sphprep.exact.reference import Reference
     from sphprep.prep.scene import prepare_mesh
-    from sphprep.runtime.boundary import Boundary
 
     if shape == "sphere":
         mesh, h = trimesh.creation.icosphere(5), 0.5  # ~1,300 triangles within h of a surface point
@@ -554,6 +550,21 @@ def test_particles_with_more_triangles_than_the_work_arrays_hold(shape, lists):
         h = 0.2
     sc = prepare_mesh(mesh, h=h)
     tables = sphprep.default_tables("poly6", h=h) if shape == "sphere" else sphprep.bake_tables(h, "poly6", scene=sc)
+    return sc, tables, h
+
+
+@pytest.mark.parametrize("lists", [True, False])
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_particles_with_more_triangles_than_the_work_arrays_hold(shape, lists):
+    """A particle with more candidate triangles than the work arrays hold (256 at first) makes the
+    evaluator grow them and resume at that particle (algorithm.GROW): the answer is the exact
+    reference's, on the exact path (a fine sphere) and the table path (a box whose faces are split
+    into thousands of coplanar triangles), from the near cells' lists and from the BVH alone."""
+    import trimesh
+    from sphprep.exact.reference import Reference
+    from sphprep.runtime.boundary import Boundary
+
+    sc, tables, h = _many_triangles(shape)
     b = Boundary(sc, tables, threads=1)
     if not lists:
         state = b.__getstate__()

@@ -244,21 +244,25 @@ def test_the_inlined_blocks_do_not_take_over_the_python_callable_ones(tmp_path):
     made from the same Python functions as the blocks Python calls. numba names a cache file by the
     function's name and line, so a cached inlined copy would be loaded for the Python call and
     crash it. In a fresh cache: compile the inlined copies first, then call the blocks from Python
-    (a subprocess, so that a crash fails this test alone), against the plane closed form."""
+    (a subprocess, so that a crash fails this test alone), against the plane closed form. The
+    blocks' arrays come from this process (a pickle), so that the subprocess compiles only the
+    blocks, not the model build."""
     import os
+    import pickle
     import subprocess
     import sys
 
-    script = """
-import numba, numpy as np
+    from sphprep.runtime import table_blocks as tb
+    from sphprep.runtime.model import build_model
+
+    m = build_model(prepare_mesh(meshgen.box(), fluid="outside", h=0.5), default_tables("poly6", h=0.5))
+    args = tmp_path / "blocks.pkl"
+    args.write_bytes(pickle.dumps((rb.fields(tb.edge, m, 3), rb.fields(tb.cone, m, 4))))
+    script = f"""
+import pickle, numba
 from sphprep.exact.integrals import S1
-from sphprep.facade import default_tables
-from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime import table_blocks as tb
-from sphprep.runtime.model import build_model
-import meshgen, runtime_blocks as rb
-m = build_model(prepare_mesh(meshgen.box(), fluid="outside", h=0.5), default_tables("poly6", h=0.5))
-e_args, c_args = rb.fields(tb.edge, m, 3), rb.fields(tb.cone, m, 4)
+e_args, c_args = pickle.loads(open({str(args)!r}, "rb").read())
 both = numba.njit(lambda e, c: (tb.edge_inlined(*e, 0, -0.6, 0.1), tb.cone_inlined(*c, 0, 0.1, 0.1, 0.1)))
 inlined = both(e_args, c_args)
 v, g1, g2 = tb.edge(*e_args, 0, -0.6, 0.1)
@@ -267,6 +271,6 @@ assert (v, g1, g2) == inlined[0] and c == inlined[1], (v, inlined)
 assert abs(v - S1(0.1, "poly6", 0.5)) < 1e-6, v
 print("ok")
 """
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=os.path.dirname(__file__))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
