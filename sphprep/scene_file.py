@@ -171,6 +171,10 @@ def facet_deviation(vertices, faces, face_facet, facet_normal, facet_offset) -> 
 #: |n_i . n_j| tolerance for calling a trihedral vertex orthogonal: the baker serves such vertices,
 #: and the runtime looks them up, from the octant table (docs/method.md §3)
 ORTHOGONAL_TOL = 1e-6
+#: the orthogonal vertices the octant table serves, by their number of solid octants: a corner (1
+#: convex, 7 concave) or a saddle (3 or 5); the table records each kind's residual support. An even
+#: count is no trihedral vertex: the octants join into a wedge or a half-space there.
+OCTANT_SOLID_KIND = {1: "corner", 7: "corner", 3: "saddle", 5: "saddle"}
 
 
 def orthogonal_octants(rays: np.ndarray, normals: np.ndarray, tol: float = ORTHOGONAL_TOL) -> np.ndarray | None:

@@ -44,7 +44,7 @@ from sphprep.exact.kernels import get as get_kernel
 from sphprep.geometry import cone_problem, vertex_cones, wedge_distances
 from sphprep.h5io import sha256_file
 from sphprep.prep.scene import load_scene
-from sphprep.scene_file import orthogonal_octants
+from sphprep.scene_file import OCTANT_SOLID_KIND, orthogonal_octants
 from sphprep.tables_file import TableEntry, Tables
 
 #: ghost nodes beyond each end of every 2D/3D table axis (B-spline stencil plus prefilter margin)
@@ -866,7 +866,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         for k, (rays, normals, first) in enumerate(reps):
             members = int(np.sum(shape_of == k))
             solid = orthogonal_octants(rays, normals)
-            if solid is not None and int(solid.sum()) in (1, 3, 5, 7):
+            if solid is not None and int(solid.sum()) in OCTANT_SOLID_KIND:
                 # a box corner or saddle: the octant table serves it, finer than a shape table at the
                 # same bake time (5e-7 against 3e-6 to 1.2e-5 at the default resolutions)
                 orthogonal += members

@@ -33,8 +33,9 @@ def _pool(workers: int) -> ThreadPoolExecutor:
             _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="sphprep")
         return _POOLS[workers]
 
-# numba indexes heterogeneous tuples by literals only: the positions used here, checked
-assert Model._fields[28] == "vertex_offsets" and Work._fields[0] == "tri"
+#: positions of ``vertex_offsets`` in ``tuple(model)`` and of the triangle list in the scratch
+#: tuple: numba indexes a heterogeneous tuple by a compile-time constant only, which a module global is
+VERTEX_OFFSETS, TRI = Model._fields.index("vertex_offsets"), Work._fields.index("tri")
 
 
 def work_arrays(max_valence, n_tri=256):
@@ -68,7 +69,7 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
     if chunk <= 0:
         chunk = stride = max(stop - start, 1)
     max_valence = np.int64(1)  # not literals: one compiled new_work, not two
-    offsets = m[28]
+    offsets = m[VERTEX_OFFSETS]
     for s in range(offsets.shape[0] - 1):
         max_valence = max(max_valence, offsets[s + 1] - offsets[s])
     w = new_work(max_valence, np.int64(256))
@@ -78,7 +79,7 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
                             n_planes, n_edges, n_vertices, inside)
         if at < 0:
             return
-        w = new_work(max_valence, 2 * w[0].shape[0])  # a particle with more triangles near it: resume there
+        w = new_work(max_valence, 2 * w[TRI].shape[0])  # a particle with more triangles near it: resume there
 
 
 def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
@@ -98,7 +99,7 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     """
     n = points.shape[0]
     workers = max(1, min(int(threads or numba.get_num_threads()), -(-n // BLOCK)))
-    max_valence = max(1, int(np.diff(m[28]).max(initial=1)))
+    max_valence = max(1, int(np.diff(m[VERTEX_OFFSETS]).max(initial=1)))
     step = BLOCK if workers > 1 else max(n, 1)
 
     def run(k):
@@ -108,7 +109,7 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
             at = evaluate_block(*m, *w, points, rotation, translation, k * step, n, step, workers * step, at, gamma,
                                 grad, path, n_planes, n_edges, n_vertices, inside)
             if at >= 0:  # as in gamma_into
-                w = work_arrays(max_valence, 2 * w[0].shape[0])
+                w = work_arrays(max_valence, 2 * w[TRI].shape[0])
 
     if workers == 1:
         run(0)

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..errors import SphprepError
-from ..scene_file import PLANAR_TOL, facet_deviation, orthogonal_octants
+from ..scene_file import OCTANT_SOLID_KIND, PLANAR_TOL, facet_deviation, orthogonal_octants
 from .table_blocks import NO_TABLE, OCTANT, SHAPE
 from .bvh import BVH, build_bvh, triangle_boxes
 from .exact_path import KERNEL_IDS
@@ -257,8 +257,7 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
     # whose scene has such vertices)
     if "octant" in ent and n_vertices and ent["octant"].max_error <= max_table_error:
         attrs = ent["octant"].attrs
-        support = {1: attrs["support_corner"], 7: attrs["support_corner"],
-                   3: attrs["support_saddle"], 5: attrs["support_saddle"]}
+        support = {n: attrs[f"support_{kind}"] for n, kind in OCTANT_SOLID_KIND.items()}
         for s in np.flatnonzero(kind == NO_TABLE):
             sl = slice(offs[s], offs[s + 1])
             solid = orthogonal_octants(rays[sl], fn[vfac[sl]])
