@@ -737,8 +737,10 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
             raise SphprepError(f"tol must be a positive number, got {tol}")
     if int(validation) < 100:
         raise SphprepError("validation needs at least 100 sample points")
-    for name, val in (("beta_tol", beta_tol), ("shape_tol", shape_tol), ("crowded_vertex", crowded_vertex)):
-        if (val is not None or name == "crowded_vertex") and not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val >= 0):
+    # beta_tol and shape_tol may be None (derived from tol); crowded_vertex may not
+    given = [(name, val) for name, val in (("beta_tol", beta_tol), ("shape_tol", shape_tol)) if val is not None]
+    for name, val in given + [("crowded_vertex", crowded_vertex)]:
+        if not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val >= 0):
             raise SphprepError(f"{name} must be a finite number >= 0, got {val!r}")
     res = dict(DEFAULT_RESOLUTION)
     res.update(parse_resolution(resolution))
@@ -864,14 +866,15 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         left = 0
         orthogonal = 0
         for k, (rays, normals, first) in enumerate(reps):
-            members = int(np.sum(shape_of == k))
+            of_shape = shape_of == k
+            members = int(of_shape.sum())
             solid = orthogonal_octants(rays, normals)
             if solid is not None and int(solid.sum()) in OCTANT_SOLID_KIND:
                 # a box corner or saddle: the octant table serves it, finer than a shape table at the
                 # same bake time (5e-7 against 3e-6 to 1.2e-5 at the default resolutions)
                 orthogonal += members
                 continue
-            if crowded[shape_of == k].all():
+            if crowded[of_shape].all():
                 n_crowded += members
                 left += members
                 continue
@@ -884,7 +887,6 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
             convex, betas = convex_all[e], edge_beta[e]
             radius, biggest, _ = measure_residual(ctx.kernel, rays, normals, convex, betas, progress=ctx.progress,
                                                label=f"support: vertex shape {k + 1}/{len(reps)}")
-            members = int(np.sum(shape_of == k))
             if radius >= SUPPORT_MAX:
                 notes.append(f"vertex shape {k} ({members} vertices): residual still non-zero at {SUPPORT_MAX:g} h; "
                              f"its support is capped there and C_v beyond it is missed")
