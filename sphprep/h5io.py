@@ -81,26 +81,30 @@ def file_seal(path: str | os.PathLike) -> str:
         return "ok" if _hash_after_block(fh) == stored.decode() else "changed"
 
 
+def probe_verdict(path: str | os.PathLike, kind: str = "") -> str:
+    """What :func:`probe`'s child process does (with ``PROBE_ENV`` set, so that the failed file checksum
+    does not send it to a child of its own): read the file with sphprep's reader for ``kind`` (default: the
+    file's own kind) and say "OK", "REFUSED <the one-line refusal>" or "ERROR <the exception>"."""
+    try:
+        found, _ = file_kind(path)
+        kind = kind or found
+        if kind == "scene":
+            from .scene_file import read_scene
+            read_scene(path)
+        elif kind == "tables":
+            from .tables_file import load_tables
+            load_tables(path)
+    except SphprepError as exc:
+        return "REFUSED " + " ".join(str(exc).split())
+    except BaseException as exc:  # noqa: BLE001 - the verdict names whatever the damaged file raised
+        return "ERROR " + " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
+    return "OK"
+
+
 _PROBE = """
 import sys
-from sphprep.errors import SphprepError
-path, expected = sys.argv[1], sys.argv[2]
-try:
-    from sphprep.h5io import file_kind
-    kind, _ = file_kind(path)
-    kind = expected or kind
-    if kind == "scene":
-        from sphprep.scene_file import read_scene
-        read_scene(path)
-    elif kind == "tables":
-        from sphprep.tables_file import load_tables
-        load_tables(path)
-except SphprepError as exc:
-    print("REFUSED " + " ".join(str(exc).split()))
-except BaseException as exc:
-    print("ERROR " + " ".join(f"{type(exc).__name__}: {exc}".split())[:200])
-else:
-    print("OK")
+from sphprep.h5io import probe_verdict
+print(probe_verdict(sys.argv[1], sys.argv[2]))
 """
 
 
@@ -116,8 +120,13 @@ def probe(path: str | os.PathLike, kind: str | None = None) -> None:
         raise SphprepError(f"{path} changed since sphprep wrote it and cannot be read within {PROBE_TIMEOUT} s "
                            "(corrupted); regenerate it") from None
     lines = res.stdout.strip().splitlines()
-    verdict = lines[-1] if lines else ""
-    if res.returncode == 0 and verdict == "OK":
+    raise_for_verdict(path, lines[-1] if lines else "", res.returncode)
+
+
+def raise_for_verdict(path: str | os.PathLike, verdict: str, returncode: int = 0) -> None:
+    """Raise the one-line refusal that a probe's verdict (:func:`probe_verdict`) and its child's exit
+    status call for; return when the file read cleanly."""
+    if returncode == 0 and verdict == "OK":
         return
     if verdict.startswith("REFUSED "):
         raise SphprepError(verdict[len("REFUSED "):])
@@ -125,7 +134,7 @@ def probe(path: str | os.PathLike, kind: str | None = None) -> None:
         raise SphprepError(f"{path} is corrupted (its file checksum fails and reading it fails: "
                            f"{verdict[len('ERROR '):]}); regenerate it")
     raise SphprepError(f"{path} is corrupted: its file checksum fails and reading it crashed the HDF5 library "
-                       f"(exit status {res.returncode}); regenerate it")
+                       f"(exit status {returncode}); regenerate it")
 
 
 def check_file_bytes(path: str | os.PathLike, kind: str | None = None) -> None:

@@ -10,7 +10,10 @@ scene tables file. ``SPHPREP_FLIP_ALL=1`` flips every byte position (slow: minut
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import h5py
@@ -19,13 +22,14 @@ import pytest
 
 import meshgen
 from sphprep import SphprepError, bake_tables, load_scene, load_tables, prepare_mesh
-from sphprep.h5io import DIGEST_ATTR, content_digest
+from sphprep.h5io import (DIGEST_ATTR, PROBE_ENV, PROBE_TIMEOUT, content_digest, file_seal, probe_verdict,
+                          raise_for_verdict)
 from sphprep.scene_file import ARRAY_FIELDS, read_scene
 
 FAST = dict(resolution="plane=16,edge=6x6,octant=6,slice=6,vertex=6", validation=100)
 #: every HEAD_STRIDE-th byte of the first HEAD bytes, then SAMPLE random positions beyond (per file);
-#: each changed file is read once (0.1 s, most of it h5py's per-dataset overhead), which bounds the
-#: default sample
+#: each changed file is read once or twice (0.1 s each, most of it h5py's per-dataset overhead), which
+#: bounds the default sample
 SAMPLE = int(os.environ.get("SPHPREP_FLIP_SAMPLE", "30"))
 HEAD = 700
 HEAD_STRIDE = int(os.environ.get("SPHPREP_FLIP_HEAD_STRIDE", "7"))
@@ -71,32 +75,89 @@ def _tables_state(t) -> dict:
     return out
 
 
+#: a flip whose file checksum fails is read as :func:`sphprep.h5io.probe` reads it, but in one long-lived
+#: child process (0.1 s a read, where a fresh probe process takes 0.4 s more to start: numpy and h5py);
+#: every PROBE_EVERY-th such flip goes through the real probe's own subprocess instead
+PROBE_EVERY = 8
+
+
+def _as_probe_child() -> None:
+    os.environ[PROBE_ENV] = "1"
+
+
+_EXPECTED: dict[str, object] = {}
+
+
+def _read_as_after_probe(victim: str, kind: str, load, state, good: str) -> tuple[str, str]:
+    """In the child: probe()'s verdict, raised as probe() raises it, then the caller's own read."""
+    if good not in _EXPECTED:
+        _EXPECTED[good] = state(load(good))
+    try:
+        raise_for_verdict(victim, probe_verdict(victim, kind))
+        loaded = load(victim)
+    except SphprepError as exc:
+        return "refused", str(exc)
+    except Exception as exc:  # noqa: BLE001 - what this test is about
+        return "other", f"{type(exc).__name__}: {exc}"[:200]
+    return ("identical" if _same(state(loaded), _EXPECTED[good]) else "wrong"), ""
+
+
+def _read_here(victim: Path, load, state, expected) -> tuple[str, str]:
+    """The real load in this process (a failed file checksum sends it to the probe's subprocess)."""
+    try:
+        loaded = load(victim)
+    except SphprepError as exc:
+        return "refused", str(exc)
+    except Exception as exc:  # noqa: BLE001 - what this test is about
+        return "other", f"{type(exc).__name__}: {exc}"[:200]
+    return ("identical" if _same(state(loaded), expected) else "wrong"), ""
+
+
 def _flip_all(path: Path, load, state, positions, tmp: Path) -> dict:
     """Flip one byte at each position (xor with a position-dependent non-zero mask) and load."""
     good = path.read_bytes()
+    kind = "tables" if load is load_tables else "scene"
     tally = {"cases": 0, "refused": 0, "identical": 0, "other_exception": [], "wrong_success": [],
-             "multi_line": []}
+             "multi_line": [], "probed_here": 0}
     victim = tmp / ("flip" + path.suffix)
     expected = state(load(path))
-    for pos in positions:
-        data = bytearray(good)
-        data[pos] ^= (1 << (pos % 8)) | 0x80 if pos % 3 else 0xFF
-        victim.write_bytes(bytes(data))
-        tally["cases"] += 1
-        try:
-            loaded = load(victim)
-        except SphprepError as exc:
-            tally["refused"] += 1
-            if "\n" in str(exc):
-                tally["multi_line"].append(int(pos))
-            continue
-        except Exception as exc:  # noqa: BLE001 - what this test is about
-            tally["other_exception"].append((int(pos), f"{type(exc).__name__}: {exc}"[:200]))
-            continue
-        if _same(state(loaded), expected):
-            tally["identical"] += 1
-        else:
-            tally["wrong_success"].append(int(pos))
+    pool = None
+    changed = 0
+    try:
+        for pos in positions:
+            data = bytearray(good)
+            data[pos] ^= (1 << (pos % 8)) | 0x80 if pos % 3 else 0xFF
+            victim.write_bytes(bytes(data))
+            tally["cases"] += 1
+            outcome = None
+            if file_seal(victim) == "changed":
+                changed += 1
+                if (changed - 1) % PROBE_EVERY:  # the first, and every PROBE_EVERY-th after it, probed here
+                    pool = pool or ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                                       initializer=_as_probe_child)
+                    try:
+                        outcome = pool.submit(_read_as_after_probe, str(victim), kind, load, state,
+                                              str(path)).result(timeout=PROBE_TIMEOUT)
+                    except BrokenProcessPool:  # libhdf5 crashed the child: the real probe must refuse it
+                        pool = None
+                else:
+                    tally["probed_here"] += 1
+            if outcome is None:
+                outcome = _read_here(victim, load, state, expected)
+            verdict, message = outcome
+            if verdict == "refused":
+                tally["refused"] += 1
+                if "\n" in message:
+                    tally["multi_line"].append(int(pos))
+            elif verdict == "other":
+                tally["other_exception"].append((int(pos), message))
+            elif verdict == "identical":
+                tally["identical"] += 1
+            else:
+                tally["wrong_success"].append(int(pos))
+    finally:
+        if pool is not None:
+            pool.shutdown()
     assert path.read_bytes() == good  # the original is never touched
     return tally
 
@@ -107,6 +168,7 @@ def _check(tally: dict) -> None:
     assert tally["multi_line"] == []
     assert tally["refused"] + tally["identical"] == tally["cases"]
     assert tally["refused"] > 0.5 * tally["cases"]  # most bytes of these small files matter
+    assert tally["probed_here"] > 0  # the real probe subprocess took some of them
 
 
 @pytest.fixture(scope="module")
@@ -219,3 +281,23 @@ def test_a_file_without_checksum_is_refused_with_the_command_that_regenerates_it
         p = _edit(path, tmp_path, lambda f: f.attrs.__delitem__(DIGEST_ATTR), reseal=False)
         with pytest.raises(SphprepError, match=f"no content checksum.*`{cmd}`"):
             load(p)
+
+
+def test_a_probe_verdict_becomes_one_line_refusal_or_nothing(tmp_path, monkeypatch):
+    """probe()'s child answers OK, REFUSED or ERROR, or dies (libhdf5 crashed): each but a clean OK is
+    one line that names the file and says to regenerate it."""
+    f = tmp_path / "x.h5"
+    assert raise_for_verdict(f, "OK", 0) is None
+    cases = [("REFUSED x.h5 fails its content checksum; regenerate it", 0, "fails its content checksum"),
+             ("ERROR KeyError: 'unable to open object'", 0, "reading it fails: KeyError"),
+             ("", -11, "crashed the HDF5 library (exit status -11)"),
+             ("OK", 1, "exit status 1")]
+    for verdict, rc, needle in cases:
+        with pytest.raises(SphprepError) as err:
+            raise_for_verdict(f, verdict, rc)
+        assert needle in str(err.value) and "\n" not in str(err.value) and "regenerate" in str(err.value)
+    # and the child's own reader on a file that is not sphprep's
+    with h5py.File(f, "w") as h:
+        h["a"] = np.arange(3)
+    monkeypatch.setenv(PROBE_ENV, "1")
+    assert probe_verdict(f).startswith("REFUSED ") and "not a sphprep file" in probe_verdict(f)
