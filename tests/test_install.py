@@ -5,6 +5,13 @@ The wheel is built offline from this checkout (``pip wheel --no-deps --no-build-
 installed with ``--no-deps`` into a fresh virtual environment whose only other import path is the
 current environment's site-packages (for numpy, trimesh, ...), added by a plain ``.pth`` line so
 that the current environment's editable install of sphprep is NOT visible there.
+
+The installed runtime starts with a copy of the checkout's numba cache (``sphprep/runtime/__pycache__``),
+so that these tests do not spend a minute compiling the same code a second time. numba keys its cache
+on a SHA-256 of each source file's content, so the copy is used only where the installed file is the
+same as the checkout's, and anything else compiles as on a user's machine. The cold compile itself is
+what the checkout's own tests (on a fresh clone) and ``benchmarks/bench_runtime.py``'s compile case
+measure.
 """
 from __future__ import annotations
 
@@ -39,6 +46,15 @@ def _run(cmd, **kw):
     return proc
 
 
+def _seed_numba_cache(checkout: Path, installed: Path) -> int:
+    """Copy numba's index and data files (``*.nbi``, ``*.nbc``) from the checkout's cache folder."""
+    installed.mkdir(parents=True, exist_ok=True)
+    files = [p for p in checkout.glob("*.nb[ic]")] if checkout.is_dir() else []
+    for p in files:
+        shutil.copyfile(p, installed / p.name)
+    return len(files)
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     """(python, sphprep script, a working directory outside the checkout) of a fresh install."""
@@ -56,6 +72,7 @@ def installed(tmp_path_factory):
     (site / "zz_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     _run([sys.executable, "-m", "pip", "--python", str(python), "install", "--no-deps", "--no-index", "-q",
           str(wheel)])
+    _seed_numba_cache(ROOT / "sphprep" / "runtime" / "__pycache__", site / "sphprep" / "runtime" / "__pycache__")
     work = base / "work"
     shutil.copytree(ROOT / "examples", work / "examples")
     return python, env_dir / "bin" / "sphprep", work
