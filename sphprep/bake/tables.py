@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -47,6 +49,16 @@ from sphprep.prep.scene import load_scene
 from sphprep.scene_file import OCTANT_SOLID_KIND, orthogonal_octants
 from sphprep.tables_file import TableEntry, Tables
 
+#: threads for the exact evaluations (numpy releases the GIL inside its loops: on 2 cores a vertex
+#: shape's residual took 0.65 of one thread's time, bitwise equal); SPHPREP_BAKE_THREADS overrides it
+def _bake_threads() -> int:
+    given = os.environ.get("SPHPREP_BAKE_THREADS", "")
+    if given.strip().isdigit() and int(given) > 0:
+        return int(given)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+BAKE_THREADS = _bake_threads()
 #: ghost nodes beyond each end of every 2D/3D table axis (B-spline stencil plus prefilter margin)
 GHOST = 2
 #: default resolutions: grid intervals across each table's domain
@@ -222,14 +234,34 @@ def _nodes(lo: np.ndarray, step: np.ndarray, shape: tuple[int, ...]) -> np.ndarr
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(shape))
 
 
-def _evaluate_chunked(fn, pts: np.ndarray, label: str, progress: Progress | None, chunk: int = 8192) -> np.ndarray:
-    """fn over the rows of pts in chunks (bounded memory, progress reports)."""
-    out = np.empty(len(pts))
-    for start in range(0, len(pts), chunk):
-        out[start:start + chunk] = fn(pts[start:start + chunk])
+def _evaluate_chunked(fn, pts: np.ndarray, label: str | None = None, progress: Progress | None = None,
+                      chunk: int = 8192) -> np.ndarray:
+    """fn over the rows of pts in chunks (bounded memory, progress reports), on BAKE_THREADS threads.
+
+    The chunks are independent and each is computed as it would be in one thread, so the result
+    does not depend on the thread count; they are put together, and reported, in order."""
+    starts = range(0, len(pts), chunk)
+    if len(starts) == 0:
+        return fn(pts)
+    work = lambda start: fn(pts[start:start + chunk])  # noqa: E731
+    parts = map(work, starts) if BAKE_THREADS == 1 or len(starts) == 1 else _bake_pool().map(work, starts)
+    out = []
+    for start, part in zip(starts, parts):
+        out.append(part)
         if progress is not None:
             progress(label, min(start + chunk, len(pts)), len(pts))
-    return out
+    return np.concatenate(out)
+
+
+_POOL: list[ThreadPoolExecutor] = []
+_POOL_LOCK = threading.Lock()
+
+
+def _bake_pool() -> ThreadPoolExecutor:
+    with _POOL_LOCK:
+        if not _POOL:
+            _POOL.append(ThreadPoolExecutor(BAKE_THREADS, thread_name_prefix="sphprep-bake"))
+        return _POOL[0]
 
 
 def _rounded(values: np.ndarray, storage: str) -> np.ndarray:
@@ -426,8 +458,8 @@ def _cone_table(ctx: _Context, rays, normals, radius: float, intervals: int, lab
         xs = _unit_ball(ctx.rng, n_val) * radius
     else:
         xs = ctx.rng.uniform(-radius, radius, (n_val, 3))
-    ev = cone_solid(xs, np.zeros(3), rays, normals, ctx.kernel, 1.0)
-    eg = cone_solid_grad(xs, np.zeros(3), rays, normals, ctx.kernel, 1.0)
+    ev = _evaluate_chunked(fn, xs, chunk=1024)
+    eg = _evaluate_chunked(lambda p: cone_solid_grad(p, np.zeros(3), rays, normals, ctx.kernel, 1.0), xs, chunk=1024)
     v, g = GridStack(coeffs[None], lo, step)(xs)
     attrs = _error_attrs(n_val, *_errors(np.clip(v, 0.0, 1.0), ev), float(np.max(np.linalg.norm(g - eg, axis=1))))
     attrs.update(resolution=[intervals] * 3, ghost=GHOST)
@@ -467,17 +499,13 @@ def residual_samples(kernel: str, rays: np.ndarray, normals: np.ndarray, convex:
         zero = np.zeros(np.shape(d1))
         return S2(betas[np.asarray(k, dtype=np.intp)], d1, d2, kernel, 1.0), zero, zero
 
-    out = np.empty(len(points))
-    chunk = 2048
-    for start in range(0, len(points), chunk):
-        p = points[start:start + chunk]
+    def residual(p):
         core, _, active = cone_core_active(p, np.zeros(3), rays, normals, convex, 1.0, plane, wedge)
         # C_v is the residual only where some cone feature is active (elsewhere the evaluator adds nothing)
-        out[start:start + chunk] = np.where(active, cone_solid(p, np.zeros(3), rays, normals, kernel, 1.0) - core,
-                                            0.0)
-        if progress is not None:
-            progress(label, min(start + chunk, len(points)), len(points))
-    return out
+        return np.where(active, cone_solid(p, np.zeros(3), rays, normals, kernel, 1.0) - core, 0.0)
+
+    return _evaluate_chunked(residual, np.asarray(points, dtype=np.float64).reshape(-1, 3), label, progress,
+                             chunk=2048)
 
 
 def measure_residual(kernel: str, rays: np.ndarray, normals: np.ndarray, convex: np.ndarray, betas: np.ndarray,
