@@ -494,12 +494,13 @@ def test_progress_and_threads():
 
 
 @numba.njit
-def _solver_loop(m, x, R, t):
+def _solver_loop(m, x, R, t, want_gradient):
     """A solver's own compiled code: gamma and its gradient for its particles, no Python in between,
-    then something with them (here the wall term of the density)."""
+    then something with them (here the wall term of the density). Without ``want_gradient`` it passes
+    a (0, 3) gradient (one compiled function for both calls: each costs a whole call tree's codegen)."""
     n = x.shape[0]
     gamma = np.empty(n)
-    grad = np.empty((n, 3))
+    grad = np.empty((n if want_gradient else 0, 3))
     gamma_into(m, x, R, t, gamma, grad, np.empty(0, np.int8), np.empty(0, np.int32), np.empty(0, np.int32),
                np.empty(0, np.int32), np.empty(0, np.bool_))
     wall = 0.0
@@ -508,25 +509,17 @@ def _solver_loop(m, x, R, t):
     return gamma, grad, wall
 
 
-@numba.njit
-def _solver_loop_gamma_only(m, x, R, t):
-    n = x.shape[0]
-    gamma = np.empty(n)
-    gamma_into(m, x, R, t, gamma, np.empty((0, 3)), np.empty(0, np.int8), np.empty(0, np.int32),
-               np.empty(0, np.int32), np.empty(0, np.int32), np.empty(0, np.bool_))
-    return gamma
-
-
 def test_a_solvers_njit_code_calls_the_runtime_directly():
     sc = scene_of(meshgen.pyramid(), "outside")  # table and exact particles both
     b = boundary_for(sc)
     pts = band_points(sc, H, 1000, seed=16)
     R, t = np.eye(3), np.zeros(3)
-    gamma, grad, wall = _solver_loop(tuple(b.model), pts, R, t)
+    gamma, grad, wall = _solver_loop(tuple(b.model), pts, R, t, True)
     r = b.evaluate(pts, gradient=True)
     assert np.array_equal(gamma, r.gamma) and np.array_equal(grad, r.gradient)
     assert wall == pytest.approx(np.sum(1.0 - r.gamma))
-    assert np.array_equal(_solver_loop_gamma_only(tuple(b.model), pts, R, t), r.gamma)
+    gamma_only, no_grad, _ = _solver_loop(tuple(b.model), pts, R, t, False)
+    assert np.array_equal(gamma_only, r.gamma) and no_grad.shape == (0, 3)
 
 
 # ---- Algorithm 1's core for one cone (sphprep.exact.core, the baker's entry point) -------------
@@ -606,7 +599,7 @@ def test_two_threads_and_a_solvers_loop_grow_the_scratch_too():
     assert len(many) > 2 * BLOCK
     b = boundary_for(sc, threads=2)
     r = b.evaluate(many, gradient=True)
-    gamma, grad, _ = _solver_loop(tuple(b.model), pts, np.eye(3), np.zeros(3))
+    gamma, grad, _ = _solver_loop(tuple(b.model), pts, np.eye(3), np.zeros(3), True)
     for g, gg in ((r.gamma, r.gradient), (np.tile(gamma, 20), np.tile(grad, (20, 1)))):
         assert np.abs(g - np.tile(want, 20)).max() < 1e-12
         assert np.abs(gg - np.tile(want_g, (20, 1))).max() * 0.5 < 1e-12
