@@ -81,29 +81,10 @@ def file_seal(path: str | os.PathLike) -> str:
         return "ok" if _hash_after_block(fh) == stored.decode() else "changed"
 
 
-def probe_verdict(path: str | os.PathLike, kind: str = "") -> str:
-    """What :func:`probe`'s child process does (with ``PROBE_ENV`` set, so that the failed file checksum
-    does not send it to a child of its own): read the file with sphprep's reader for ``kind`` (default: the
-    file's own kind) and say "OK", "REFUSED <the one-line refusal>" or "ERROR <the exception>"."""
-    try:
-        found, _ = file_kind(path)
-        kind = kind or found
-        if kind == "scene":
-            from .scene_file import read_scene
-            read_scene(path)
-        elif kind == "tables":
-            from .tables_file import load_tables
-            load_tables(path)
-    except SphprepError as exc:
-        return "REFUSED " + " ".join(str(exc).split())
-    except BaseException as exc:  # noqa: BLE001 - the verdict names whatever the damaged file raised
-        return "ERROR " + " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
-    return "OK"
-
-
+#: what the probe's child process runs (sphprep.probe_child reads the file with sphprep's own readers)
 _PROBE = """
 import sys
-from sphprep.h5io import probe_verdict
+from sphprep.probe_child import probe_verdict
 print(probe_verdict(sys.argv[1], sys.argv[2]))
 """
 
@@ -124,7 +105,7 @@ def probe(path: str | os.PathLike, kind: str | None = None) -> None:
 
 
 def raise_for_verdict(path: str | os.PathLike, verdict: str, returncode: int = 0) -> None:
-    """Raise the one-line refusal that a probe's verdict (:func:`probe_verdict`) and its child's exit
+    """Raise the one-line refusal that a probe's verdict (``sphprep.probe_child.probe_verdict``) and its child's exit
     status call for; return when the file read cleanly."""
     if returncode == 0 and verdict == "OK":
         return

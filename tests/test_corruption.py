@@ -22,8 +22,8 @@ import pytest
 
 import meshgen
 from sphprep import SphprepError, bake_tables, load_scene, load_tables, prepare_mesh
-from sphprep.h5io import (DIGEST_ATTR, PROBE_ENV, PROBE_TIMEOUT, content_digest, file_seal, probe_verdict,
-                          raise_for_verdict)
+from sphprep.h5io import DIGEST_ATTR, PROBE_ENV, PROBE_TIMEOUT, content_digest, file_seal, raise_for_verdict
+from sphprep.probe_child import probe_verdict
 from sphprep.scene_file import ARRAY_FIELDS, read_scene
 
 FAST = dict(resolution="plane=16,edge=6x6,octant=6,slice=6,vertex=6", validation=100)

@@ -1,7 +1,7 @@
 """The layout's one-way flow: the runtime stands alone, and no import goes against the layer order.
 
 Layers, in order (each may import only the layers before it and itself): the top-level modules
-(errors, h5io, geometry, scene_file, tables_file, _version), prep, exact, bake, runtime, the facade
+(errors, h5io, geometry, scene_file, tables_file, probe_child, _version), prep, exact, bake, runtime, the facade
 (sphprep/__init__.py, sphprep/facade.py), tools, cli. The runtime may import, of the top-level
 modules, only errors, h5io, scene_file and tables_file.
 """
