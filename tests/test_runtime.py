@@ -317,6 +317,43 @@ def test_vertices_without_a_table_send_their_particles_to_the_exact_path():
     assert err.max() <= 1e-5
 
 
+def test_a_scene_with_many_edge_angles_gets_one_edge_table_as_exact_as_slices(monkeypatch):
+    """A right prism over a convex 70-gon with random corners has 71 distinct betas (70 vertical edges,
+    the rims at 90 degrees): more than MAX_EDGE_SLICES, so the scene tables hold the (beta, a, b) edge
+    table (edge_slice -1) instead of a slice per angle. Particles near the middle of the vertical edges
+    take the table path through it, within its error (3.1e-7 recorded) of the reference, and agree
+    with the answer of a slice per angle."""
+    import sphprep.bake.tables as bake_module
+
+    n = 70
+    phi = np.sort(np.random.default_rng(40).uniform(0, 2 * np.pi, n))
+    ring = np.c_[np.cos(phi), np.sin(phi)]
+    v = np.vstack([np.c_[ring, np.zeros(n)], np.c_[ring, np.ones(n)]])
+    sides = [[i, (i + 1) % n, n + (i + 1) % n] for i in range(n)] + [[i, n + (i + 1) % n, n + i] for i in range(n)]
+    caps = [[0, i + 1, i] for i in range(1, n - 1)] + [[n, n + i, n + i + 1] for i in range(1, n - 1)]
+    h = 0.03
+    sc = prepare_mesh((v, np.array(sides + caps)), fluid="outside", h=h)
+    assert len(np.unique(np.round(sc.edge_beta, 9))) > bake_module.MAX_EDGE_SLICES
+    # no vertex tables (every vertex counts as crowded): a residual support for each of the 140 corners,
+    # each its own shape, would be most of this test's time, and the particles below are beyond their reach
+    tables = bake_tables(h, scene=sc, progress=None, crowded_vertex=1e6)
+    assert "edge" in tables.entries and not any(k.startswith("edges/") for k in tables.entries)
+    assert np.all(tables.scene_map["edge_slice"] == -1)
+    rng = np.random.default_rng(41)
+    k = rng.integers(0, n, 3000)
+    r = rng.uniform(0, h, 3000) ** 0.5 * h ** 0.5
+    t = rng.uniform(0, 2 * np.pi, 3000)
+    pts = np.c_[ring[k] + r[:, None] * np.c_[np.cos(t), np.sin(t)], rng.uniform(0.3, 0.7, 3000)]
+    b = Boundary(sc, tables)
+    err, gerr, res = errors(b, sc, pts, h)
+    assert (res.diagnostics["path"] == TABLE).mean() > 0.9 and (res.diagnostics["edges"] > 0).mean() > 0.5
+    assert err.max() <= 1e-6 and gerr.max() <= 1e-4, (err.max(), gerr.max())
+    monkeypatch.setattr(bake_module, "MAX_EDGE_SLICES", 10 ** 6)
+    sliced = bake_tables(h, scene=sc, progress=None, crowded_vertex=1e6, resolution="slice=32", validation=200)
+    assert sum(k.startswith("edges/") for k in sliced.entries) > 64 and "edge" not in sliced.entries
+    assert np.abs(Boundary(sc, sliced).gamma(pts) - res.gamma).max() <= 1e-5
+
+
 def test_scene_tables_are_exact_to_their_error_on_sharp_shapes():
     for mesh, fluid in ((meshgen.triangle_prism(30.0), "outside"), (meshgen.octahedron(), "outside"),
                         (meshgen.pyramid(), "inside")):

@@ -59,6 +59,10 @@ def _bake_threads() -> int:
 
 
 BAKE_THREADS = _bake_threads()
+#: a scene with more distinct edge angles than this gets one (beta, a, b) edge table instead of a slice
+#: per angle: cheaper to bake beyond some 40 slices (fandisk's 4,394 slices took 8 min, with their
+#: validation most of it) and inside the same budget (3.2e-7 against 1.2e-7 at the default resolutions)
+MAX_EDGE_SLICES = 64
 #: ghost nodes beyond each end of every 2D/3D table axis (B-spline stencil plus prefilter margin)
 GHOST = 2
 #: default resolutions: grid intervals across each table's domain
@@ -863,6 +867,15 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         notes.append("edge tables: the scene has no shared edges")
     else:
         edge_slice, slice_betas = group_betas(edge_beta, beta_tol)
+    if len(slice_betas) > MAX_EDGE_SLICES:
+        # a curved or CAD surface: one (beta, a, b) table at each edge's own beta (edge_slice -1)
+        edge, res["edge"] = _to_tol("edge", tuple(res["edge"]), lambda r: bake_generic_edge(ctx, plane, r), ctx, tol,
+                                    notes)
+        tables.entries["edge"] = edge
+        notes.append(f"edge slices: not baked, the scene has {len(slice_betas)} distinct edge angles (more than "
+                     f"{MAX_EDGE_SLICES}); one (beta, a, b) edge table serves every edge instead")
+        edge_slice, slice_betas = np.full(n_edges, -1, dtype=np.int64), np.zeros(0)
+    elif n_edges:
         counts = np.bincount(edge_slice, minlength=len(slice_betas))
         beta_dev = float(np.max(np.abs(edge_beta - slice_betas[edge_slice])))
         slices, res["slice"] = _to_tol("slice", res["slice"],

@@ -224,7 +224,8 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
     edge_slice = np.full(n_edges, -1, np.int64)
     if tables.scope == "scene":
         edge_slice = _i8(tables.scene_map["edge_slice"])
-        if np.any(edge_slice < 0) or np.any(edge_slice >= len(slices)):
+        # -1: the edge's own beta in the (beta, a, b) table, which scene tables hold for many angles
+        if np.any(edge_slice >= len(slices)) or (np.any(edge_slice < 0) and "edge" not in ent):
             raise SphprepError("an edge of the scene has no slice in these scene tables; re-bake them for this scene")
     elif n_edges and "edge" not in ent:
         raise SphprepError("these tables hold no edge table; bake tables with edges (sphprep tables)")

@@ -326,7 +326,7 @@ def _grid_node_points(feature_points, rng_seed=0, max_nodes=400):
         n1, n2 = scene.facet_normal[f1], scene.facet_normal[f2]
         tdir = _unit(E[e, 1] - E[e, 0])
         beta = float(scene.edge_beta[e])
-        if tables.scope == "scene":
+        if tables.scope == "scene" and tables.scene_map["edge_slice"][e] >= 0:
             ent = tables.entries[sorted(k for k in tables.entries if k.startswith("edges/"))[
                 int(tables.scene_map["edge_slice"][e])]]
             ga = ent.grid_lo[0] + ent.grid_step[0] * np.arange(ent.shape[0])
