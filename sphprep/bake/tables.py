@@ -49,8 +49,6 @@ from sphprep.prep.scene import load_scene
 from sphprep.scene_file import OCTANT_SOLID_KIND, orthogonal_octants
 from sphprep.tables_file import TableEntry, Tables
 
-#: threads for the exact evaluations (numpy releases the GIL inside its loops: on 2 cores a vertex
-#: shape's residual took 0.65 of one thread's time, bitwise equal); SPHPREP_BAKE_THREADS overrides it
 def _bake_threads() -> int:
     given = os.environ.get("SPHPREP_BAKE_THREADS", "")
     if given.strip().isdigit() and int(given) > 0:
@@ -58,6 +56,8 @@ def _bake_threads() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
+#: threads for the exact evaluations (numpy releases the GIL inside its loops: on 2 cores a vertex
+#: shape's residual took 0.65 of one thread's time, bitwise equal); SPHPREP_BAKE_THREADS overrides it
 BAKE_THREADS = _bake_threads()
 #: a scene with more distinct edge angles than this gets one (beta, a, b) edge table instead of a slice
 #: per angle: cheaper to bake beyond some 40 slices (fandisk's 4,394 slices took 8 min, with their
@@ -248,7 +248,9 @@ def _evaluate_chunked(fn, pts: np.ndarray, label: str | None = None, progress: P
     if len(starts) == 0:
         return fn(pts)
     work = lambda start: fn(pts[start:start + chunk])  # noqa: E731
-    parts = map(work, starts) if BAKE_THREADS == 1 or len(starts) == 1 else _bake_pool().map(work, starts)
+    # serial inside a pool thread: a nested call waiting on the same pool could wait for ever
+    serial = BAKE_THREADS == 1 or len(starts) == 1 or threading.current_thread().name.startswith(_POOL_NAME)
+    parts = map(work, starts) if serial else _bake_pool().map(work, starts)
     out = []
     for start, part in zip(starts, parts):
         out.append(part)
@@ -259,12 +261,13 @@ def _evaluate_chunked(fn, pts: np.ndarray, label: str | None = None, progress: P
 
 _POOL: list[ThreadPoolExecutor] = []
 _POOL_LOCK = threading.Lock()
+_POOL_NAME = "sphprep-bake"
 
 
 def _bake_pool() -> ThreadPoolExecutor:
     with _POOL_LOCK:
         if not _POOL:
-            _POOL.append(ThreadPoolExecutor(BAKE_THREADS, thread_name_prefix="sphprep-bake"))
+            _POOL.append(ThreadPoolExecutor(BAKE_THREADS, thread_name_prefix=_POOL_NAME))
         return _POOL[0]
 
 
