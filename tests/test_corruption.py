@@ -88,22 +88,8 @@ def _as_probe_child() -> None:
 _EXPECTED: dict[str, object] = {}
 
 
-def _read_as_after_probe(victim: str, kind: str, load, state, good: str) -> tuple[str, str]:
-    """In the child: probe()'s verdict, raised as probe() raises it, then the caller's own read."""
-    if good not in _EXPECTED:
-        _EXPECTED[good] = state(load(good))
-    try:
-        raise_for_verdict(victim, probe_verdict(victim, kind))
-        loaded = load(victim)
-    except SphprepError as exc:
-        return "refused", str(exc)
-    except Exception as exc:  # noqa: BLE001 - what this test is about
-        return "other", f"{type(exc).__name__}: {exc}"[:200]
-    return ("identical" if _same(state(loaded), _EXPECTED[good]) else "wrong"), ""
-
-
 def _read_here(victim: Path, load, state, expected) -> tuple[str, str]:
-    """The real load in this process (a failed file checksum sends it to the probe's subprocess)."""
+    """The load itself (in this process, a failed file checksum sends it to the probe's subprocess)."""
     try:
         loaded = load(victim)
     except SphprepError as exc:
@@ -111,6 +97,17 @@ def _read_here(victim: Path, load, state, expected) -> tuple[str, str]:
     except Exception as exc:  # noqa: BLE001 - what this test is about
         return "other", f"{type(exc).__name__}: {exc}"[:200]
     return ("identical" if _same(state(loaded), expected) else "wrong"), ""
+
+
+def _read_as_after_probe(victim: str, kind: str, load, state, good: str) -> tuple[str, str]:
+    """In the child: probe()'s verdict, raised as probe() raises it, then the caller's own read."""
+    if good not in _EXPECTED:
+        _EXPECTED[good] = state(load(good))
+    try:
+        raise_for_verdict(victim, probe_verdict(victim, kind))
+    except SphprepError as exc:
+        return "refused", str(exc)
+    return _read_here(Path(victim), load, state, _EXPECTED[good])
 
 
 def _flip_all(path: Path, load, state, positions, tmp: Path) -> dict:
@@ -132,7 +129,8 @@ def _flip_all(path: Path, load, state, positions, tmp: Path) -> dict:
             outcome = None
             if file_seal(victim) == "changed":
                 changed += 1
-                if (changed - 1) % PROBE_EVERY:  # the first, and every PROBE_EVERY-th after it, probed here
+                # to the worker, but for the first and every PROBE_EVERY-th after it (the real probe, below)
+                if (changed - 1) % PROBE_EVERY:
                     pool = pool or ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
                                                        initializer=_as_probe_child)
                     try:

@@ -46,13 +46,11 @@ def _run(cmd, **kw):
     return proc
 
 
-def _seed_numba_cache(checkout: Path, installed: Path) -> int:
+def _seed_numba_cache(checkout: Path, installed: Path) -> None:
     """Copy numba's index and data files (``*.nbi``, ``*.nbc``) from the checkout's cache folder."""
     installed.mkdir(parents=True, exist_ok=True)
-    files = [p for p in checkout.glob("*.nb[ic]")] if checkout.is_dir() else []
-    for p in files:
+    for p in checkout.glob("*.nb[ic]"):  # none when the folder does not exist
         shutil.copyfile(p, installed / p.name)
-    return len(files)
 
 
 @pytest.fixture(scope="module")

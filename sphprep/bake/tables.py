@@ -246,7 +246,7 @@ def _evaluate_chunked(fn, pts: np.ndarray, label: str | None = None, progress: P
     does not depend on the thread count; they are put together, and reported, in order."""
     starts = range(0, len(pts), chunk)
     if len(starts) == 0:
-        return fn(pts)
+        return np.empty(0)
     work = lambda start: fn(pts[start:start + chunk])  # noqa: E731
     # serial inside a pool thread: a nested call waiting on the same pool could wait for ever
     serial = BAKE_THREADS == 1 or len(starts) == 1 or threading.current_thread().name.startswith(_POOL_NAME)
@@ -832,11 +832,15 @@ def _bake_octant_table(ctx, tables, res, tol, notes):
     tables.entries["octant"] = octant
 
 
+def _bake_edge_table(ctx, tables, plane, res, tol, notes):
+    """The (beta, a, b) edge table, grown to ``tol`` (generic tables; scene tables with many betas)."""
+    tables.entries["edge"], res["edge"] = _to_tol("edge", tuple(res["edge"]), lambda r: bake_generic_edge(ctx, plane, r),
+                                                  ctx, tol, notes)
+
+
 def _bake_generic(ctx, tables, plane, res, tol, notes):
     tables.scope = "generic"
-    edge, res["edge"] = _to_tol("edge", tuple(res["edge"]), lambda r: bake_generic_edge(ctx, plane, r), ctx, tol,
-                                notes)
-    tables.entries["edge"] = edge
+    _bake_edge_table(ctx, tables, plane, res, tol, notes)
     _bake_octant_table(ctx, tables, res, tol, notes)
     notes.append("vertex residuals for non-orthogonal vertices: generic tables carry only orthogonal trihedral "
                  "vertices (box corners, L/step saddles); bake with --scene for the others")
@@ -870,23 +874,22 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         notes.append("edge tables: the scene has no shared edges")
     else:
         edge_slice, slice_betas = group_betas(edge_beta, beta_tol)
-    if len(slice_betas) > MAX_EDGE_SLICES:
-        # a curved or CAD surface: one (beta, a, b) table at each edge's own beta (edge_slice -1)
-        edge, res["edge"] = _to_tol("edge", tuple(res["edge"]), lambda r: bake_generic_edge(ctx, plane, r), ctx, tol,
-                                    notes)
-        tables.entries["edge"] = edge
-        notes.append(f"edge slices: not baked, the scene has {len(slice_betas)} distinct edge angles (more than "
-                     f"{MAX_EDGE_SLICES}); one (beta, a, b) edge table serves every edge instead")
-        edge_slice, slice_betas = np.full(n_edges, -1, dtype=np.int64), np.zeros(0)
-    elif n_edges:
-        counts = np.bincount(edge_slice, minlength=len(slice_betas))
-        beta_dev = float(np.max(np.abs(edge_beta - slice_betas[edge_slice])))
-        slices, res["slice"] = _to_tol("slice", res["slice"],
-                                       lambda r: bake_edge_slices(ctx, plane, slice_betas, r, counts), ctx, tol, notes)
-        for e in slices:
-            tables.entries[e.name] = e
-        notes.append(f"generic edge table: not needed, {len(slice_betas)} exact slice(s) at the scene's beta "
-                     f"value(s) instead")
+        if len(slice_betas) > MAX_EDGE_SLICES:
+            # a curved or CAD surface: one (beta, a, b) table at each edge's own beta (edge_slice -1)
+            _bake_edge_table(ctx, tables, plane, res, tol, notes)
+            notes.append(f"edge slices: not baked, the scene has {len(slice_betas)} distinct edge angles (more "
+                         f"than {MAX_EDGE_SLICES}); one (beta, a, b) edge table serves every edge instead")
+            edge_slice, slice_betas = np.full(n_edges, -1, dtype=np.int64), np.zeros(0)
+        else:
+            counts = np.bincount(edge_slice, minlength=len(slice_betas))
+            beta_dev = float(np.max(np.abs(edge_beta - slice_betas[edge_slice])))
+            slices, res["slice"] = _to_tol("slice", res["slice"],
+                                           lambda r: bake_edge_slices(ctx, plane, slice_betas, r, counts), ctx, tol,
+                                           notes)
+            for e in slices:
+                tables.entries[e.name] = e
+            notes.append(f"generic edge table: not needed, {len(slice_betas)} exact slice(s) at the scene's beta "
+                         f"value(s) instead")
     cones = vertex_cones(scene)
     n_vertices = len(cones)
     vertex_shape = np.full(n_vertices, -1, dtype=np.int64)
