@@ -259,6 +259,48 @@ def test_crowded_vertices_get_no_table_and_their_particles_stay_exact():
     assert bake._crowded_vertices(np.asarray(sc.vertex_position).reshape(-1, 3), 1.0 * H).all()
 
 
+def test_vertex_shape_cap_goes_to_the_shapes_with_most_vertices_and_the_rest_stay_exact(monkeypatch):
+    """A square pyramid has two vertex shapes: its four base corners (one shape) and its apex. With room
+    for one table the base corners get it; the apex's particles take the exact path and match the
+    exact reference. With room for none, no residual search runs at all."""
+    from sphprep.exact import reference
+    from sphprep.facade import boundary_for
+
+    sc = prepare_mesh(meshgen.pyramid(half_base=0.5, height=0.6), fluid="outside")
+    t = bake.bake_tables(H, kernel="poly6", scene=sc, resolution=SMALL, validation=300, max_vertex_shapes=1)
+    info = t.info["scene"]
+    assert info["vertex_shapes"] == 2 and info["vertex_shapes_tabulated"] == 1
+    assert info["vertices_over_shape_cap"] == 1 and info["max_vertex_shapes"] == 1
+    vpos = np.asarray(sc.vertex_position).reshape(-1, 3)
+    apex = int(np.argmax(vpos[:, 2]))
+    shape = t.scene_map["vertex_shape"]
+    assert shape[apex] == -1 and np.all(np.delete(shape, apex) == 0)
+    assert t.entries["vertices/shape_000"].attrs["vertices"] == 4
+    assert any("1 shapes (1 vertices): not baked" in n and "more than 1" in n for n in t.left_out)
+    rng = np.random.default_rng(5)
+    near_apex = vpos[apex] + rng.uniform(-0.6 * H, 0.6 * H, (400, 3))
+    near_base = vpos[np.delete(np.arange(len(vpos)), apex)][rng.integers(0, 4, 400)] + \
+        rng.uniform(-0.6 * H, 0.6 * H, (400, 3))
+    b = boundary_for(sc, t, max_table_error=1.0)  # the small tables' coarse vertex table is read
+    r = b.evaluate(near_apex, diagnostics=True)
+    mixed = (r.gamma > 1e-9) & (r.gamma < 1 - 1e-9)
+    assert mixed.sum() > 200 and np.all(r.diagnostics["path"][mixed] == 2)
+    assert np.abs(r.gamma - reference.gamma(sc, near_apex, H)).max() < 1e-9
+    r = b.evaluate(near_base, diagnostics=True)
+    assert np.mean(r.diagnostics["path"] == 1) > 0.5  # the base corners' table serves them
+    err = np.abs(r.gamma - reference.gamma(sc, near_base, H)).max()
+    assert err < 2 * t.entries["vertices/shape_000"].max_error  # its recorded error (1e-3 at this resolution)
+    calls = []
+    real = bake.measure_residual
+    monkeypatch.setattr(bake, "measure_residual", lambda *a, **k: calls.append(1) or real(*a, **k))
+    t0 = bake.bake_tables(H, kernel="poly6", scene=sc, resolution=SMALL, validation=300, max_vertex_shapes=0)
+    assert not calls and np.all(t0.scene_map["vertex_shape"] == -1)
+    assert t0.info["scene"]["vertices_over_shape_cap"] == 5
+    for bad in (-1, 1.5, True, None):
+        with pytest.raises(SphprepError, match="max_vertex_shapes must be a whole number >= 0"):
+            bake.bake_tables(1.0, max_vertex_shapes=bad)
+
+
 def test_scenes_without_shared_vertices_or_edges():
     # an open square tube: four shared edges, no vertex where three facets meet
     v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)

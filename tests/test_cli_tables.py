@@ -70,6 +70,21 @@ def test_scene_json_reports_betas_shapes_and_the_scene_file_hash(tmp_path):
     assert load_tables(out).scene_sha256 == sha256_file(scene_path)
 
 
+def test_max_vertex_shapes_reaches_the_bake_and_the_report(tmp_path):
+    # a square pyramid: two vertex shapes (the four base corners, the apex); room for one table
+    scene_path = prepare_mesh(meshgen.pyramid(0.5, 0.6), fluid="outside", h=0.2).save(tmp_path / "p.scene.h5")
+    out = tmp_path / "p.tables.h5"
+    res = _run(["tables", "--h", "0.2", "--scene", str(scene_path), "-o", str(out), "--json", "--max-vertex-shapes",
+                "1", *FAST])
+    assert res.exit_code == 0, res.output
+    sc = json.loads(res.stdout)["scene"]
+    assert sc["vertex_shapes"] == 2 and sc["vertex_shapes_tabulated"] == 1 and sc["vertices_over_shape_cap"] == 1
+    assert sorted(load_tables(out).scene_map["vertex_shape"]) == [-1, 0, 0, 0, 0]
+    res = _run(["tables", "--h", "0.2", "--scene", str(scene_path), "-o", str(tmp_path / "q.h5"),
+                "--max-vertex-shapes", "-1"])
+    assert res.exit_code == 2 and "--max-vertex-shapes" in res.stderr and not (tmp_path / "q.h5").exists()
+
+
 def test_refusals_are_one_line_and_exit_2(tmp_path):
     out = tmp_path / "g.h5"
     assert _run(["tables", "--h", "1", "-o", str(out), *FAST, "--quiet"]).exit_code == 0

@@ -93,6 +93,11 @@ LEAVE_OUT_FLOOR = 1e-12
 #: rest take the exact path for want of it. Finely tessellated (curved) regions would otherwise bake a
 #: table per vertex: a tank with a 32-segment sphere in it at h = 0.12, 248 shapes at about 20 s each.
 CROWDED_VERTEX = 1.0
+#: scene bakes: at most this many vertex shape tables, given to the shapes with the most vertices; the
+#: other shapes' particles take the exact path. Each shape costs a residual-support search and a 3D
+#: table (1 to 3 s on 2 cores); a CAD part with a rotated cylinder cut has a shape per rim vertex,
+#: and unbounded such bakes ran for minutes (a box less a rotated 32-gon cylinder: over 6 min).
+MAX_VERTEX_SHAPES = 32
 
 #: scene bakes: the error the grouping of betas and vertex shapes may add to a lookup, as a share of
 #: the tables' error budget (``tol``, or DEFAULT_ERROR_BUDGET: the max error of the default tables,
@@ -745,7 +750,7 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
                 resolution=None, storage: str = "float64",
                 validation: int = DEFAULT_VALIDATION, seed: int = 0, beta_tol: float | None = None,
                 shape_tol: float | None = None, progress: Progress | None = None,
-                crowded_vertex: float = CROWDED_VERTEX) -> Tables:
+                crowded_vertex: float = CROWDED_VERTEX, max_vertex_shapes: int = MAX_VERTEX_SHAPES) -> Tables:
     """Bake generic tables (``scene=None``) or the tables one scene needs, validated against exact blocks.
 
     ``h`` is recorded (tables are in units of h). ``scene`` is a Scene or a scene
@@ -758,7 +763,8 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
     (radians, chained) share a slice, vertices whose cones agree within
     ``shape_tol`` share a table; a non-orthogonal vertex closer than
     ``crowded_vertex`` h to another shared vertex gets no table (0: every shape
-    gets one; see :data:`CROWDED_VERTEX`). ``progress(label, done, total)`` is called
+    gets one; see :data:`CROWDED_VERTEX`); at most ``max_vertex_shapes`` shapes get a
+    table, those with the most vertices (see :data:`MAX_VERTEX_SHAPES`). ``progress(label, done, total)`` is called
     while baking. Refusals are SphprepError.
     """
     t0 = time.perf_counter()
@@ -777,6 +783,9 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
     for name, val in given + [("crowded_vertex", crowded_vertex)]:
         if not (isinstance(val, (int, float, np.floating)) and math.isfinite(val) and val >= 0):
             raise SphprepError(f"{name} must be a finite number >= 0, got {val!r}")
+    if isinstance(max_vertex_shapes, bool) or not isinstance(max_vertex_shapes, (int, np.integer)) or \
+            max_vertex_shapes < 0:
+        raise SphprepError(f"max_vertex_shapes must be a whole number >= 0, got {max_vertex_shapes!r}")
     res = dict(DEFAULT_RESOLUTION)
     res.update(parse_resolution(resolution))
     ctx = _Context(kernel, storage, int(validation), np.random.default_rng(seed), progress)
@@ -794,7 +803,7 @@ def bake_tables(h: float, kernel: str = "poly6", scene=None, tol: float | None =
         _bake_generic(ctx, tables, plane, res, tol, notes)
     else:
         _bake_scene(ctx, tables, plane, res, tol, notes, scene_obj, scene_sha, beta_tol, shape_tol,
-                    float(crowded_vertex))
+                    float(crowded_vertex), int(max_vertex_shapes))
     tables.left_out = notes
     tables.info.update(seconds=time.perf_counter() - t0, resolution={k: v for k, v in res.items()},
                        validation=int(validation), seed=int(seed), baked_with=__version__)
@@ -854,7 +863,8 @@ def _crowded_vertices(position: np.ndarray, radius: float) -> np.ndarray:
     return dist[:, 1] < radius
 
 
-def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol, shape_tol, crowded_vertex):
+def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol, shape_tol, crowded_vertex,
+                max_vertex_shapes):
     tables.scope = "scene"
     tables.scene_fingerprint = str(getattr(scene, "fingerprint", ""))
     tables.scene_sha256 = scene_sha
@@ -897,6 +907,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
     rotation = np.tile(np.eye(3), (n_vertices, 1, 1))
     shape_info = []
     n_crowded = 0
+    over_cap = 0
     shape_dev = 0.0
     if n_vertices == 0:
         notes.append("vertex tables: the scene has no shared vertices")
@@ -910,6 +921,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         crowded = _crowded_vertices(np.asarray(scene.vertex_position, dtype=np.float64).reshape(-1, 3),
                                     crowded_vertex * tables.h)
         kept = []
+        candidates = []
         left = 0
         orthogonal = 0
         for k, (rays, normals, first) in enumerate(reps):
@@ -928,12 +940,25 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
             problem = cone_problem(rays, normals)
             if problem is not None:
                 left += members
-                notes.append(f"vertex shape {k} ({members} vertices): no table, {problem}; C_v is omitted there")
+                notes.append(f"vertex shape {k} ({members} vertices): no table, {problem}; its particles take "
+                             "the exact path")
                 continue
+            candidates.append((k, rays, normals, first, members))
+        # the cap goes to the shapes that serve the most vertices (stable: ties keep scene order)
+        candidates.sort(key=lambda c: -c[4])
+        if len(candidates) > max_vertex_shapes:
+            over = candidates[max_vertex_shapes:]
+            over_cap = sum(c[4] for c in over)
+            left += over_cap
+            notes.append(f"vertex shape tables for {len(over)} shapes ({over_cap} vertices): not baked, the scene "
+                         f"has {len(candidates)} shapes that need one (more than {max_vertex_shapes}, "
+                         "--max-vertex-shapes); their particles take the exact path")
+            candidates = candidates[:max_vertex_shapes]
+        for n, (k, rays, normals, first, members) in enumerate(sorted(candidates)):
             e = vedges[offsets[first]:offsets[first + 1]]
             convex, betas = convex_all[e], edge_beta[e]
             radius, biggest, _ = measure_residual(ctx.kernel, rays, normals, convex, betas, progress=ctx.progress,
-                                               label=f"support: vertex shape {k + 1}/{len(reps)}")
+                                               label=f"support: vertex shape {n + 1}/{len(candidates)}")
             if radius >= SUPPORT_MAX:
                 notes.append(f"vertex shape {k} ({members} vertices): residual still non-zero at {SUPPORT_MAX:g} h; "
                              f"its support is capped there and C_v beyond it is missed")
@@ -981,6 +1006,7 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
         "vertex_shapes_tabulated": int(sum(k.startswith("vertices/") for k in tables.entries)),
         "vertices_left_out": int(shape_info[1]) if shape_info else 0,
         "crowded_vertex": crowded_vertex, "vertices_crowded": int(n_crowded),
+        "max_vertex_shapes": max_vertex_shapes, "vertices_over_shape_cap": int(over_cap),
         "vertices_octant": int(shape_info[2]) if shape_info else 0,
         "beta_tol": beta_tol, "shape_tol": shape_tol,
         "grouping_budget": derived["budget"], "slope_bound": derived["slope_bound"],

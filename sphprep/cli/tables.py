@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from sphprep.errors import SphprepError
-from sphprep.bake import CROWDED_VERTEX, DEFAULT_VALIDATION, bake_tables
+from sphprep.bake import CROWDED_VERTEX, DEFAULT_VALIDATION, MAX_VERTEX_SHAPES, bake_tables
 from sphprep.cli import Progress
 from sphprep.h5io import check_writable
 
@@ -57,6 +57,7 @@ def report(tables, output: Path | None, seconds: float) -> dict:
             "vertex_shapes_tabulated": int(sc.get("vertex_shapes_tabulated", 0)),
             "vertices_left_out": int(sc.get("vertices_left_out", 0)),
             "vertices_octant": int(sc.get("vertices_octant", 0)),
+            "vertices_over_shape_cap": int(sc.get("vertices_over_shape_cap", 0)),
             **{k: _finite(sc[k]) for k in ("beta_tol", "shape_tol", "grouping_budget", "max_beta_offset",
                                            "grouping_error_bound") if k in sc},
             "fingerprint": tables.scene_fingerprint,
@@ -88,13 +89,16 @@ def report(tables, output: Path | None, seconds: float) -> dict:
 @click.option("--crowded-vertex", type=float, default=CROWDED_VERTEX, show_default=True, metavar="D",
               help="With --scene: vertices closer than D h to another shared vertex (curved or finely tessellated "
                    "regions) get no table and their particles take the exact path; 0 bakes a table for every shape.")
+@click.option("--max-vertex-shapes", type=click.IntRange(min=0), default=MAX_VERTEX_SHAPES, show_default=True,
+              metavar="N", help="With --scene: at most N vertex shape tables, for the shapes with the most vertices; "
+                                "the other shapes' particles take the exact path.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Output file (default tables-KERNEL.h5, or SCENE-tables.h5 with --scene).")
 @click.option("--json", "as_json", is_flag=True, help="Print exactly one JSON object on stdout.")
 @click.option("--force", is_flag=True, help="Overwrite an existing output file.")
 @click.option("--quiet", is_flag=True, help="No progress (a bar on a terminal, timestamped log lines on stderr otherwise).")
 def command(h, kernel, scene_path, tol, resolution, storage, validation, seed, beta_tol, shape_tol,
-            crowded_vertex, output, as_json, force, quiet):
+            crowded_vertex, max_vertex_shapes, output, as_json, force, quiet):
     """Bake the plane, edge and vertex tables into HDF5 and report their measured errors.
 
     Without --scene: generic tables valid for any geometry (plane S1, edge S2 over
@@ -113,7 +117,8 @@ def command(h, kernel, scene_path, tol, resolution, storage, validation, seed, b
         tables = bake_tables(h, kernel=kernel, scene=scene_path, tol=tol, resolution=list(resolution) or None,
                              storage=storage,
                              validation=DEFAULT_VALIDATION if validation is None else validation, seed=seed,
-                             beta_tol=beta_tol, shape_tol=shape_tol, progress=bar, crowded_vertex=crowded_vertex)
+                             beta_tol=beta_tol, shape_tol=shape_tol, progress=bar, crowded_vertex=crowded_vertex,
+                             max_vertex_shapes=max_vertex_shapes)
     finally:
         bar.close()
     tables.save(output, force=force)
