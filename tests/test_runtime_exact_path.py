@@ -125,6 +125,32 @@ def test_points_near_faces_edges_vertices(kernel):
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("offset, riser", [(0.0, 0.01), (1.2e4, 0.1)])
+def test_points_on_a_face_beside_a_reflex_edge(kernel, offset, riser):
+    """Points on either face of a step's reflex edge (the solid spans 270 degrees there), 0.5 to 8
+    surface tolerances tau from the edge: the pseudo-normal is that face's normal, so its step runs
+    parallel to the other face, a few tau away, and clears it only once it has grown past the riser.
+    With the step moved 1.2e4 away at h = 0.19 (riser 0.53 h), tau is 2.7e-10 h, and such points got
+    gamma' = 0 from steps grown beyond h (off by 0.75, as on a random union of boxes); at the origin
+    (riser h/19) they got the mean of two points 0.1 h apart (off by 1e-3, 7e-3 on that union)."""
+    V, F = meshgen.prism([(0, 0), (2, 0), (2, 1), (1, 1), (1, 1 + riser), (0, 1 + riser)])
+    V = V + offset * np.array([-0.99, 1.18, -0.81])
+    h = 0.19
+    corner = np.array([1.0, 1.0, 0.5]) + offset * np.array([-0.99, 1.18, -0.81])
+    tau = ep.surface_tol.py_func(*corner, h)  # the Python body of the compiled function
+    r = np.array([0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0]) * tau * h
+    on_y = corner + r[:, None] * [1.0, 0.0, 0.0]   # on the face y = 1 (x in [1, 2])
+    on_x = corner + r[:, None] * [0.0, 1.0, 0.0]   # on the riser x = 1
+    P = np.concatenate([on_y, on_x])
+    want = Reference(V, F, h, kernel).gamma_solid(P)
+    ids = np.arange(len(F))
+    for inside in (False, True):  # on the surface the flag does not matter
+        got = np.array([et.solid_fraction(p, ids, len(ids), V, F, h, ep.kernel_id(kernel), inside)[0] for p in P])
+        assert np.abs(got - want).max() < 1e-9, (kernel, offset, inside, np.abs(got - want).max())
+    assert np.all((want > 0.5) & (want < 0.95))  # a reflex edge's value, not a clamped 0 or 1
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
 def test_point_exactly_on_a_face_takes_the_limit(kernel):
     """On a face, either inside flag gives the value of the reference 1e-9 h to that side."""
     V, F = meshgen.box((0, 0, 0), (1.0, 1.0, 1.0))

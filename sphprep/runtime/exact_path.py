@@ -81,6 +81,12 @@ _INV_TWO_PI = 1.0 / _TWO_PI
 _PI8 = math.pi / 8.0
 _3PI8 = 3.0 * math.pi / 8.0
 _EPS = float(np.finfo(np.float64).eps)
+#: the two-sided mean's fallback directions (where the pseudo-normal's step does not clear the surface;
+#: generic: no mesh is likely to hold a face parallel to all three), and its largest step (units of
+#: h): the mean differs from gamma' by O(eta^2), 1e-10 at 1e-5 h
+_GENERIC = np.array([[0.5377, 0.8191, -0.2010], [-0.3187, 0.2213, 0.9216], [0.8417, -0.4903, 0.2262]])
+_GENERIC /= np.sqrt((_GENERIC ** 2).sum(axis=1))[:, None]
+ETA_MAX = 1e-5
 
 
 def kernel_id(name) -> int:
@@ -937,19 +943,31 @@ def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
     tau = surface_tol(x0, x1, x2, h)
     if best >= tau * tau:
         return ind + R, g0, g1, g2
-    # on the surface (within rounding): mean of the two sides along the pseudo-normal
+    # on the surface (within rounding): mean of the two sides along the pseudo-normal, or along a
+    # fixed generic direction where its step does not clear the surface (a point on one face within
+    # a few tau of another face that the step runs parallel to: next to an edge, or at coordinates
+    # large against h, where tau is wide)
     N0, N1, N2 = _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau * tau)
     nn = math.sqrt(N0 * N0 + N1 * N1 + N2 * N2)
-    if nn > 0.0:
-        clear = (5.0 * tau) ** 2
-        # offsets of 100 tau and up: a sharp edge (a knife of 1 degree) needs a longer step along
-        # its bisector before the inner point clears both faces; the mean's error is O(eta^2)
-        eta = 100.0 * tau
-        for _ in range(9):
-            s = eta * h / nn
-            Rp, gp0, gp1, gp2, bp = triangle_sum9(x0 + s * N0, x1 + s * N1, x2 + s * N2, ids, n_ids, V, F, h,
+    clear = (5.0 * tau) ** 2
+    # offsets of 100 tau and up: a sharp edge (a knife of 1 degree) needs a longer step along its
+    # bisector before the inner point clears both faces; the mean's error is O(eta^2), so the step
+    # stays below ETA_MAX
+    eta = 100.0 * tau
+    for grow in range(6):
+        if grow > 0 and eta > ETA_MAX:
+            break
+        s = eta * h
+        for k in range(4):
+            if k == 0:
+                if nn == 0.0:
+                    continue
+                u0, u1, u2 = N0 / nn, N1 / nn, N2 / nn
+            else:
+                u0, u1, u2 = _GENERIC[k - 1, 0], _GENERIC[k - 1, 1], _GENERIC[k - 1, 2]
+            Rp, gp0, gp1, gp2, bp = triangle_sum9(x0 + s * u0, x1 + s * u1, x2 + s * u2, ids, n_ids, V, F, h,
                                                   kid, 1.0)
-            Rm, gm0, gm1, gm2, bm = triangle_sum9(x0 - s * N0, x1 - s * N1, x2 - s * N2, ids, n_ids, V, F, h,
+            Rm, gm0, gm1, gm2, bm = triangle_sum9(x0 - s * u0, x1 - s * u1, x2 - s * u2, ids, n_ids, V, F, h,
                                                   kid, -1.0)
             if bp > clear and bm > clear:
                 # near the surface gamma' lies strictly in (0, 1), so the sign of R is the side: an
@@ -957,6 +975,6 @@ def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
                 vp = Rp + (1.0 if Rp < 0.0 else 0.0)
                 vm = Rm + (1.0 if Rm < 0.0 else 0.0)
                 return 0.5 * (vp + vm), 0.5 * (gp0 + gm0), 0.5 * (gp1 + gm1), 0.5 * (gp2 + gm2)
-            eta *= 10.0
-    # a surface folded onto itself within 1e-4 h: the one-sided value
+        eta *= 10.0
+    # a surface folded onto itself within ETA_MAX: the one-sided value
     return ind + R, g0, g1, g2
