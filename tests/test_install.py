@@ -26,6 +26,8 @@ from pathlib import Path
 
 import pytest
 
+from sphprep.runtime.jit import CACHE_STAMP
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -47,10 +49,12 @@ def _run(cmd, **kw):
 
 
 def _seed_numba_cache(checkout: Path, installed: Path) -> None:
-    """Copy numba's index and data files (``*.nbi``, ``*.nbc``) from the checkout's cache folder."""
+    """Copy numba's index and data files (``*.nbi``, ``*.nbc``) from the checkout's cache folder, and the
+    stamp of the sources they were compiled from (without it the installed runtime drops them)."""
     installed.mkdir(parents=True, exist_ok=True)
-    for p in checkout.glob("*.nb[ic]"):  # none when the folder does not exist
-        shutil.copyfile(p, installed / p.name)
+    for p in [*checkout.glob("*.nb[ic]"), checkout / CACHE_STAMP]:  # none when the folder does not exist
+        if p.is_file():
+            shutil.copyfile(p, installed / p.name)
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,11 @@
 """The compile options shared by the runtime's compiled functions: plain inner calls, and inlined pieces
-(and the exact path's fused-multiply-add variants of both)."""
+(and the exact path's fused-multiply-add variants of both), and the freshness of their disk cache."""
+import hashlib
+import os
+from pathlib import Path
+
 import numba
+from numba.core.caching import FunctionCache
 
 #: a function that only compiled code calls: no CPython or C wrapper to build (a 2 to 4 s shorter
 #: first call on a cold cache, measured), and no reference counting (none of them allocates)
@@ -25,3 +30,43 @@ inlined = numba.njit(**_INNER, forceinline=True)
 CONTRACT = {"contract"}
 inner_fused = numba.njit(**_INNER, fastmath=CONTRACT)
 inlined_fused = numba.njit(**_INNER, forceinline=True, fastmath=CONTRACT)
+
+
+def _sources_digest() -> str:
+    digest = hashlib.sha256()
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+#: SHA-256 over every source file of the runtime, and the file that records it beside a cache
+SOURCES_DIGEST = _sources_digest()
+CACHE_STAMP = "sphprep-runtime-sources.sha256"
+
+
+def drop_stale_cache(module_file: str) -> None:
+    """Remove numba's cached code in the cache folder of the module ``module_file`` when the runtime's sources
+    differ from those it was compiled from. numba checks only each function's own file: a caller
+    cached before a callee in another file changed (an upgrade or a ``git pull`` that changes
+    exact_path.py but not algorithm.py) would keep running the old callee, inlined. Best effort: an
+    unwritable or odd cache folder is left as it is."""
+    try:
+        # numba's own choice of folder (beside the module, or a user-wide one when that is read-only),
+        # for a function of that file
+        namespace: dict = {}
+        exec(compile("def located():\n    pass\n", module_file, "exec"), namespace)
+        folder = Path(FunctionCache(namespace["located"])._cache_path)
+        stamp = folder / CACHE_STAMP
+        if stamp.is_file() and stamp.read_text() == SOURCES_DIGEST:
+            return
+        for cached in folder.glob("*.nb[ic]"):
+            cached.unlink(missing_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
+        part = folder / f"{CACHE_STAMP}.{os.getpid()}"
+        part.write_text(SOURCES_DIGEST)
+        os.replace(part, stamp)
+    except (OSError, RuntimeError, AttributeError):
+        pass
+
+
+drop_stale_cache(__file__)

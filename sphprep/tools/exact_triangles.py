@@ -14,7 +14,10 @@ import numpy as np
 from numba import prange
 
 from sphprep.runtime.exact_path import _build, _tri, kernel_id, solid_fraction9
-from sphprep.runtime.jit import CONTRACT, inner_fused
+from sphprep.runtime.jit import CONTRACT, drop_stale_cache, inner_fused
+
+# its compiled functions inline the runtime's: their cache goes stale with the runtime's sources
+drop_stale_cache(__file__)
 
 __all__ = ["radial_tables", "triangle_term", "solid_fraction", "solid_fraction_batch"]
 

@@ -14,6 +14,11 @@ from numba import prange
 
 from sphprep.geometry import angle_weighted_normals, directed_edge_twins, edge_pseudonormals, face_unit_normals
 from sphprep.runtime.bvh import STACK, _inside9, build_bvh, nearest_face, query_ball, triangle_boxes
+from sphprep.runtime.jit import drop_stale_cache
+
+
+# its compiled functions inline the runtime's: their cache goes stale with the runtime's sources
+drop_stale_cache(__file__)
 
 
 def pseudonormals(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
