@@ -51,7 +51,8 @@ overridden: near an edge R_t depends on d / l (l the foot's distance from the ed
 point of the fluid can lie behind the plane of one of an edge's faces.  A per-triangle side cannot give the limit at a point exactly on an edge or a vertex (the
 limit there depends on the neighbours); :func:`solid_fraction9` handles points within
 ``tau`` = 1e-11 h + 16 eps |x|_inf of the surface itself, as the reference does: the mean of the
-values at x ± eta N (eta = 100 tau, N the angle-weighted pseudo-normal of the nearest features),
+values at x ± eta N (eta = 100 tau, N the angle-weighted pseudo-normal of the nearest features, or a
+fixed generic direction where that step does not clear the surface),
 which is the continuous value of gamma' to O(eta^2), whatever ``inside`` says.
 
 Rounding near edges: as in the reference, each edge's quantities come from the point's
