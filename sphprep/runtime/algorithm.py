@@ -10,8 +10,9 @@
    (residuals do not add up in general, docs/method.md §5), is integrated at once instead, and
    takes its side from the sign of the triangle sum when that is sure;
 3. the active facets, shared edges and the vertex residual; the TABLE path serves x when at most
-   one vertex is in reach and has a residual table, the active facets form one sheet, none of
-   them is flagged non-planar, and the lists fit the work arrays; otherwise the EXACT path
+   one vertex is in reach and has a residual table, the active facets form one sheet (without a
+   vertex term, one whose unjoined facets correct no common region within h), none of them is
+   flagged non-planar, and the lists fit the work arrays; otherwise the EXACT path
    integrates the triangles within h in closed form (exact_path.py);
 4. TABLE: the net form of docs/method.md §4 from the particle's own side, plus the vertex
    residual C_v = |cone_v| - core_v (§5), its core formed with the same rules, where the cone's
@@ -102,6 +103,138 @@ def _root(label, i):
         label[i] = label[label[i]]
         i = label[i]
     return i
+
+
+@inner
+def _edge_between(a, b, edg, edg_a, edg_b, ne):
+    """Index in edg of the active edge joining active facets a and b, or -1."""
+    for j in range(ne):
+        if (edg_a[j] == a and edg_b[j] == b) or (edg_a[j] == b and edg_b[j] == a):
+            return j
+    return -1
+
+
+@inner
+def _near_region(q0, q1, q2, m0, m1, m2, n, h):
+    """Whether the region {q_k + m_k . y >= 0, k < n} (n = 2 or 3 half-spaces, unit normals m_k as
+    (3,) arrays, y the offset from x) comes within h of x: the nearest point of a convex region is
+    the projection of x on the planes of some subset of its constraints that satisfies the rest, so
+    every subset is tried (Gram system by Cramer's rule)."""
+    q = (q0, q1, q2)
+    m = (m0, m1, m2)
+    tol = 1e-12 * h
+    best2 = np.inf
+    for mask in range(1 << n):
+        # y = sum_k lam_k m_k over the subset, with m_j . y = -q_j on it
+        k0 = k1 = k2 = -1
+        cnt = 0
+        for k in range(n):
+            if mask >> k & 1:
+                if cnt == 0:
+                    k0 = k
+                elif cnt == 1:
+                    k1 = k
+                else:
+                    k2 = k
+                cnt += 1
+        y0 = y1 = y2 = 0.0
+        if cnt == 1:
+            y0, y1, y2 = -q[k0] * m[k0][0], -q[k0] * m[k0][1], -q[k0] * m[k0][2]
+        elif cnt >= 2:
+            g01 = m[k0][0] * m[k1][0] + m[k0][1] * m[k1][1] + m[k0][2] * m[k1][2]
+            if cnt == 2:
+                det = 1.0 - g01 * g01
+                if det < 1e-12:
+                    continue
+                l0 = (-q[k0] + g01 * q[k1]) / det
+                l1 = (-q[k1] + g01 * q[k0]) / det
+                y0 = l0 * m[k0][0] + l1 * m[k1][0]
+                y1 = l0 * m[k0][1] + l1 * m[k1][1]
+                y2 = l0 * m[k0][2] + l1 * m[k1][2]
+            else:
+                # three planes: y solves m_k . y = -q_k (their common point)
+                a0, a1, a2 = m[k0][0], m[k0][1], m[k0][2]
+                b0, b1, b2 = m[k1][0], m[k1][1], m[k1][2]
+                c0, c1, c2 = m[k2][0], m[k2][1], m[k2][2]
+                det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+                if abs(det) < 1e-9:
+                    continue
+                r0, r1, r2 = -q[k0], -q[k1], -q[k2]
+                y0 = (r0 * (b1 * c2 - b2 * c1) - a1 * (r1 * c2 - b2 * r2) + a2 * (r1 * c1 - b1 * r2)) / det
+                y1 = (a0 * (r1 * c2 - b2 * r2) - r0 * (b0 * c2 - b2 * c0) + a2 * (b0 * r2 - r1 * c0)) / det
+                y2 = (a0 * (b1 * r2 - r1 * c1) - a1 * (b0 * r2 - r1 * c0) + r0 * (b0 * c1 - b1 * c0)) / det
+        feasible = True
+        for k in range(n):
+            if q[k] + m[k][0] * y0 + m[k][1] * y1 + m[k][2] * y2 < -tol:
+                feasible = False
+                break
+        if feasible:
+            best2 = min(best2, y0 * y0 + y1 * y1 + y2 * y2)
+    return best2 < (h * (1.0 + 4.0 * AT_H)) ** 2
+
+
+@inner
+def _unjoined_facets_interact(fac, nf, edg, edg_a, edg_b, ne, edge_convex, flip, facet_normal, fac_d, h):
+    """Whether the pairwise net form may miss a part of the ball. For active facets a and b that no
+    active edge joins but a facet c joins to both, the net form leaves out the triple term of
+    inclusion-exclusion: the measure within the ball of (from x's own side, H the other side of a
+    plane, P x's side) H_c, P_a, P_b for two convex edges; H_a, H_b, P_c for two concave ones; and
+    for one of each, the region its two corrections share, P_a and H_b (a joined by the convex
+    edge). x takes the exact path where that region comes within h of it: a strip 0.74 h wide
+    between two converging convex edges (a knife beside a chamfer) was off by 0.18. Without such a
+    facet c (a longer chain), or with edges of both kinds at c, it takes the exact path where the
+    two facets' own sides (P for a convex edge, H for a concave one) meet within h."""
+    sf = -1.0 if flip else 1.0
+    for a in range(nf):
+        for b in range(a + 1, nf):
+            if _edge_between(a, b, edg, edg_a, edg_b, ne) >= 0:
+                continue
+            c = -1
+            ja = jb = -1
+            for cc in range(nf):
+                if cc == a or cc == b:
+                    continue
+                ja = _edge_between(a, cc, edg, edg_a, edg_b, ne)
+                jb = _edge_between(b, cc, edg, edg_a, edg_b, ne)
+                if ja >= 0 and jb >= 0:
+                    c = cc
+                    break
+            if c < 0:
+                # a and b at either end of a longer chain: each side as its first edge has it
+                ka = kb = 0
+                for j in range(ne):
+                    if ka == 0 and (edg_a[j] == a or edg_b[j] == a):
+                        ka = 1 if edge_convex[edg[j]] != flip else -1
+                    if kb == 0 and (edg_a[j] == b or edg_b[j] == b):
+                        kb = 1 if edge_convex[edg[j]] != flip else -1
+                if ka == 0 or kb == 0:
+                    return True
+                n_c = 2
+                qc = 0.0
+                mc_sign = 0.0
+            else:
+                ka = 1 if edge_convex[edg[ja]] != flip else -1
+                kb = 1 if edge_convex[edg[jb]] != flip else -1
+                n_c = 3 if ka == kb else 2
+                # the third constraint: H_c for two convex edges, P_c for two concave ones
+                mc_sign = -1.0 if ka > 0 else 1.0
+                qc = mc_sign * sf * fac_d[c]
+            # P (x's side) where a facet's edge is convex, H where it is concave: q > 0 inside
+            sa = ka * sf
+            sb = kb * sf
+            na = facet_normal[fac[a]]
+            nb = facet_normal[fac[b]]
+            ma = (sa * na[0], sa * na[1], sa * na[2])
+            mb = (sb * nb[0], sb * nb[1], sb * nb[2])
+            if n_c == 3:
+                nc = facet_normal[fac[c]]
+                s_c = mc_sign * sf
+                mcv = (s_c * nc[0], s_c * nc[1], s_c * nc[2])
+            else:
+                mcv = (0.0, 0.0, 0.0)
+            if _near_region(sa * fac_d[a], sb * fac_d[b], qc, ma, mb, mcv, n_c, h):
+                return True
+    return False
 
 
 @inner
@@ -599,6 +732,12 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                             if not joined:
                                 exact = True
                                 break
+
+                if not exact and nv == 0 and nf >= 3:
+                    # no vertex term to make a cone exact: two facets the net form does not join must
+                    # not correct one region within h
+                    exact = _unjoined_facets_interact(fac, nf, edg, edg_a, edg_b, ne, edge_convex, inside,
+                                                      facet_normal, fac_d, h)
 
                 if not exact and exact_cost > 0.0:
                     # per-triangle integration beats many vertex terms (curved meshes with scene tables);
