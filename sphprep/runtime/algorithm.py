@@ -115,62 +115,65 @@ def _edge_between(a, b, edg, edg_a, edg_b, ne):
 
 
 @inner
-def _near_region(q0, q1, q2, m0, m1, m2, n, h):
-    """Whether the region {q_k + m_k . y >= 0, k < n} (n = 2 or 3 half-spaces, unit normals m_k as
-    (3,) arrays, y the offset from x) comes within h of x: the nearest point of a convex region is
-    the projection of x on the planes of some subset of its constraints that satisfies the rest, so
-    every subset is tried (Gram system by Cramer's rule)."""
-    q = (q0, q1, q2)
-    m = (m0, m1, m2)
+def _inside_all(y0, y1, y2, q0, a0, a1, a2, q1, b0, b1, b2, q2, c0, c1, c2, tol):
+    """Offset y from x satisfies q_k + m_k . y >= 0 for the three constraints (to ``tol``)."""
+    return (q0 + a0 * y0 + a1 * y1 + a2 * y2 >= -tol and q1 + b0 * y0 + b1 * y1 + b2 * y2 >= -tol
+            and q2 + c0 * y0 + c1 * y1 + c2 * y2 >= -tol)
+
+
+@inner
+def _on_two(q0, a0, a1, a2, q1, b0, b1, b2):
+    """(ok, y): the offset to the nearest point of the line m_0 . y = -q_0, m_1 . y = -q_1 (not ok:
+    parallel planes)."""
+    g = a0 * b0 + a1 * b1 + a2 * b2
+    det = 1.0 - g * g
+    if det < 1e-12:
+        return False, 0.0, 0.0, 0.0
+    l0 = (-q0 + g * q1) / det
+    l1 = (-q1 + g * q0) / det
+    return True, l0 * a0 + l1 * b0, l0 * a1 + l1 * b1, l0 * a2 + l1 * b2
+
+
+@inner
+def _near_region(q0, a0, a1, a2, q1, b0, b1, b2, q2, c0, c1, c2, h):
+    """Whether the region {q_k + m_k . y >= 0} of three half-spaces (unit normals m_0 = a, m_1 = b,
+    m_2 = c; y the offset from x; q_2 = 1, c = 0 for two of them) comes within h of x. The nearest
+    point of a convex region is the projection of x on the planes of some subset of its
+    constraints that satisfies the rest: every subset is tried."""
     tol = 1e-12 * h
-    best2 = np.inf
-    for mask in range(1 << n):
-        # y = sum_k lam_k m_k over the subset, with m_j . y = -q_j on it
-        k0 = k1 = k2 = -1
-        cnt = 0
-        for k in range(n):
-            if mask >> k & 1:
-                if cnt == 0:
-                    k0 = k
-                elif cnt == 1:
-                    k1 = k
-                else:
-                    k2 = k
-                cnt += 1
-        y0 = y1 = y2 = 0.0
-        if cnt == 1:
-            y0, y1, y2 = -q[k0] * m[k0][0], -q[k0] * m[k0][1], -q[k0] * m[k0][2]
-        elif cnt >= 2:
-            g01 = m[k0][0] * m[k1][0] + m[k0][1] * m[k1][1] + m[k0][2] * m[k1][2]
-            if cnt == 2:
-                det = 1.0 - g01 * g01
-                if det < 1e-12:
-                    continue
-                l0 = (-q[k0] + g01 * q[k1]) / det
-                l1 = (-q[k1] + g01 * q[k0]) / det
-                y0 = l0 * m[k0][0] + l1 * m[k1][0]
-                y1 = l0 * m[k0][1] + l1 * m[k1][1]
-                y2 = l0 * m[k0][2] + l1 * m[k1][2]
-            else:
-                # three planes: y solves m_k . y = -q_k (their common point)
-                a0, a1, a2 = m[k0][0], m[k0][1], m[k0][2]
-                b0, b1, b2 = m[k1][0], m[k1][1], m[k1][2]
-                c0, c1, c2 = m[k2][0], m[k2][1], m[k2][2]
-                det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
-                if abs(det) < 1e-9:
-                    continue
-                r0, r1, r2 = -q[k0], -q[k1], -q[k2]
-                y0 = (r0 * (b1 * c2 - b2 * c1) - a1 * (r1 * c2 - b2 * r2) + a2 * (r1 * c1 - b1 * r2)) / det
-                y1 = (a0 * (r1 * c2 - b2 * r2) - r0 * (b0 * c2 - b2 * c0) + a2 * (b0 * r2 - r1 * c0)) / det
-                y2 = (a0 * (b1 * r2 - r1 * c1) - a1 * (b0 * r2 - r1 * c0) + r0 * (b0 * c1 - b1 * c0)) / det
-        feasible = True
-        for k in range(n):
-            if q[k] + m[k][0] * y0 + m[k][1] * y1 + m[k][2] * y2 < -tol:
-                feasible = False
-                break
-        if feasible:
-            best2 = min(best2, y0 * y0 + y1 * y1 + y2 * y2)
-    return best2 < (h * (1.0 + 4.0 * AT_H)) ** 2
+    lim = (h * (1.0 + 4.0 * AT_H)) ** 2
+    if _inside_all(0.0, 0.0, 0.0, q0, a0, a1, a2, q1, b0, b1, b2, q2, c0, c1, c2, tol):
+        return True
+    for k in range(3):
+        if k == 0:
+            q, m0, m1, m2 = q0, a0, a1, a2
+        elif k == 1:
+            q, m0, m1, m2 = q1, b0, b1, b2
+        else:
+            q, m0, m1, m2 = q2, c0, c1, c2
+        y0, y1, y2 = -q * m0, -q * m1, -q * m2
+        if (m0 != 0.0 or m1 != 0.0 or m2 != 0.0) and q * q < lim and \
+                _inside_all(y0, y1, y2, q0, a0, a1, a2, q1, b0, b1, b2, q2, c0, c1, c2, tol):
+            return True
+    for k in range(3):
+        if k == 0:
+            ok, y0, y1, y2 = _on_two(q0, a0, a1, a2, q1, b0, b1, b2)
+        elif k == 1:
+            ok, y0, y1, y2 = _on_two(q0, a0, a1, a2, q2, c0, c1, c2)
+        else:
+            ok, y0, y1, y2 = _on_two(q1, b0, b1, b2, q2, c0, c1, c2)
+        if ok and y0 * y0 + y1 * y1 + y2 * y2 < lim and \
+                _inside_all(y0, y1, y2, q0, a0, a1, a2, q1, b0, b1, b2, q2, c0, c1, c2, tol):
+            return True
+    # the three planes' common point
+    det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+    if abs(det) < 1e-9:
+        return False
+    r0, r1, r2 = -q0, -q1, -q2
+    y0 = (r0 * (b1 * c2 - b2 * c1) - a1 * (r1 * c2 - b2 * r2) + a2 * (r1 * c1 - b1 * r2)) / det
+    y1 = (a0 * (r1 * c2 - b2 * r2) - r0 * (b0 * c2 - b2 * c0) + a2 * (b0 * r2 - r1 * c0)) / det
+    y2 = (a0 * (b1 * r2 - r1 * c1) - a1 * (b0 * r2 - r1 * c0) + r0 * (b0 * c1 - b1 * c0)) / det
+    return y0 * y0 + y1 * y1 + y2 * y2 < lim
 
 
 @inner
@@ -224,15 +227,14 @@ def _unjoined_facets_interact(fac, nf, edg, edg_a, edg_b, ne, edge_convex, flip,
             sb = kb * sf
             na = facet_normal[fac[a]]
             nb = facet_normal[fac[b]]
-            ma = (sa * na[0], sa * na[1], sa * na[2])
-            mb = (sb * nb[0], sb * nb[1], sb * nb[2])
             if n_c == 3:
                 nc = facet_normal[fac[c]]
                 s_c = mc_sign * sf
-                mcv = (s_c * nc[0], s_c * nc[1], s_c * nc[2])
+                m20, m21, m22 = s_c * nc[0], s_c * nc[1], s_c * nc[2]
             else:
-                mcv = (0.0, 0.0, 0.0)
-            if _near_region(sa * fac_d[a], sb * fac_d[b], qc, ma, mb, mcv, n_c, h):
+                qc, m20, m21, m22 = 1.0, 0.0, 0.0, 0.0  # a third constraint that always holds
+            if _near_region(sa * fac_d[a], sa * na[0], sa * na[1], sa * na[2], sb * fac_d[b], sb * nb[0], sb * nb[1],
+                            sb * nb[2], qc, m20, m21, m22, h):
                 return True
     return False
 
