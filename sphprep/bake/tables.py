@@ -954,7 +954,8 @@ def _bake_scene(ctx, tables, plane, res, tol, notes, scene, scene_sha, beta_tol,
                          f"has {len(candidates)} shapes that need one (more than {max_vertex_shapes}, "
                          "--max-vertex-shapes); their particles take the exact path")
             candidates = candidates[:max_vertex_shapes]
-        for n, (k, rays, normals, first, members) in enumerate(sorted(candidates)):
+        # measured in scene order again (by shape id)
+        for n, (k, rays, normals, first, members) in enumerate(sorted(candidates, key=lambda c: c[0])):
             e = vedges[offsets[first]:offsets[first + 1]]
             convex, betas = convex_all[e], edge_beta[e]
             radius, biggest, _ = measure_residual(ctx.kernel, rays, normals, convex, betas, progress=ctx.progress,

@@ -202,6 +202,9 @@ def _unjoined_facets_interact(fac, nf, edg, edg_a, edg_b, ne, edge_convex, flip,
                 if ja >= 0 and jb >= 0:
                     c = cc
                     break
+            # P (x's side) where a facet's edge is convex, H where it is concave: q > 0 inside; the
+            # third constraint (q, m) = (1, 0) always holds
+            qc, m20, m21, m22 = 1.0, 0.0, 0.0, 0.0
             if c < 0:
                 # a and b at either end of a longer chain: each side as its first edge has it
                 ka = kb = 0
@@ -212,27 +215,18 @@ def _unjoined_facets_interact(fac, nf, edg, edg_a, edg_b, ne, edge_convex, flip,
                         kb = 1 if edge_convex[edg[j]] != flip else -1
                 if ka == 0 or kb == 0:
                     return True
-                n_c = 2
-                qc = 0.0
-                mc_sign = 0.0
             else:
                 ka = 1 if edge_convex[edg[ja]] != flip else -1
                 kb = 1 if edge_convex[edg[jb]] != flip else -1
-                n_c = 3 if ka == kb else 2
-                # the third constraint: H_c for two convex edges, P_c for two concave ones
-                mc_sign = -1.0 if ka > 0 else 1.0
-                qc = mc_sign * sf * fac_d[c]
-            # P (x's side) where a facet's edge is convex, H where it is concave: q > 0 inside
+                if ka == kb:
+                    # H_c for two convex edges, P_c for two concave ones
+                    s_c = (-1.0 if ka > 0 else 1.0) * sf
+                    nc = facet_normal[fac[c]]
+                    qc, m20, m21, m22 = s_c * fac_d[c], s_c * nc[0], s_c * nc[1], s_c * nc[2]
             sa = ka * sf
             sb = kb * sf
             na = facet_normal[fac[a]]
             nb = facet_normal[fac[b]]
-            if n_c == 3:
-                nc = facet_normal[fac[c]]
-                s_c = mc_sign * sf
-                m20, m21, m22 = s_c * nc[0], s_c * nc[1], s_c * nc[2]
-            else:
-                qc, m20, m21, m22 = 1.0, 0.0, 0.0, 0.0  # a third constraint that always holds
             if _near_region(sa * fac_d[a], sa * na[0], sa * na[1], sa * na[2], sb * fac_d[b], sb * nb[0], sb * nb[1],
                             sb * nb[2], qc, m20, m21, m22, h):
                 return True
@@ -726,12 +720,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                         for a in range(nf):
                             if a == a_near or sf0 * fac_d[a] >= 0.0:
                                 continue
-                            joined = False
-                            for j in range(ne):
-                                if (edg_a[j] == a and edg_b[j] == a_near) or (edg_b[j] == a and edg_a[j] == a_near):
-                                    joined = True
-                                    break
-                            if not joined:
+                            if _edge_between(a, a_near, edg, edg_a, edg_b, ne) < 0:
                                 exact = True
                                 break
 

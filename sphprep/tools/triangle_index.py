@@ -16,7 +16,6 @@ from sphprep.geometry import angle_weighted_normals, directed_edge_twins, edge_p
 from sphprep.runtime.bvh import STACK, _inside9, build_bvh, nearest_face, query_ball, triangle_boxes
 from sphprep.runtime.jit import drop_stale_cache
 
-
 # its compiled functions inline the runtime's: their cache goes stale with the runtime's sources
 drop_stale_cache(__file__)
 
