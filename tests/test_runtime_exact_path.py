@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 
 import meshgen
+from sphprep.facade import boundary_for
+from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime import exact_path as ep
 from sphprep.tools import exact_triangles as et
 
@@ -78,11 +80,14 @@ def surface_points(V, F, n, rng):
     return p, nrm / np.linalg.norm(nrm, axis=1)[:, None]
 
 
-def compare(V, F, h, kernel, P):
+def compare(V, F, h, kernel, P, ins=None):
+    """(max |gamma' - reference|, max |grad gamma' - reference| h); ``ins`` the solid indicator,
+    from the winding number unless given."""
     ref = Reference(V, F, h, kernel)
     want = ref.gamma_solid(P)
     want_g = -ref.gamma_gradient(P)  # grad gamma' = -grad gamma
-    ins = inside_flags(P, V, F)
+    if ins is None:
+        ins = inside_flags(P, V, F)
     got, got_g = et.solid_fraction_batch(P, V, F, h, ep.kernel_id(kernel), ins)
     return np.abs(got - want).max(), np.abs(got_g - want_g).max() * h
 
@@ -308,3 +313,63 @@ def test_atan2_within_two_ulp_of_libm():
     want = np.arctan2(y, x)
     assert np.all(np.signbit(out) == np.signbit(want))
     assert np.max(np.abs(out - want) / np.spacing(np.abs(want) + 1e-300)) <= 2.0
+
+
+def _rotated_plate(thickness, seed):
+    """A 1 x 0.7 plate of the given thickness about the origin, turned by a random rotation q (no
+    axis-aligned rounding): (V, F, q, half sizes)."""
+    half = np.array([0.5, 0.35, 0.5 * thickness])
+    V, F = meshgen.box(-half, half)
+    q, _ = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    return V @ q.T, F, q, half
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("thickness_h", [0.176, 1.0 / 3.0, 1.0 / 6.0])
+def test_points_next_to_a_thin_plate_corners_and_rims(kernel, thickness_h):
+    """Points 3e-11 h to 1e-6 h from a thin plate's corners and rim edges: the far sheet's triangles see
+    the particle's foot as close to their own corner or edge, 0.18 h to h/6 below. The in-plane angle
+    outside the ball is then a small difference of two angles near pi/2, each carrying the rounding
+    of the foot's offsets (4e-17 h absolute against 1e-11 h). Taking it as span less the in-ball
+    angles was off by up to 1.2e-7 here (3.1e-6 at 1.04e-11 h from a corner)."""
+    h = 0.35
+    V, F, q, half = _rotated_plate(thickness_h * h, seed=int(1000 * thickness_h))
+    rng = np.random.default_rng(41)
+    E = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0)
+    pe = V[E[:, 0]] + rng.random((len(E), 1)) * (V[E[:, 1]] - V[E[:, 0]])
+    base = np.concatenate([np.repeat(V, 12, axis=0), np.repeat(pe, 4, axis=0)])
+    dirs = rng.normal(size=base.shape)
+    dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+    P = base + dirs * (h * 10.0 ** rng.uniform(-10.5, -6.0, len(base)))[:, None]
+    # the indicator in the plate's own frame (the winding number cannot settle points this close)
+    in_plate = np.all(np.abs(P @ q) < half, axis=1)
+    for FF, ins in ((F, in_plate), (F[:, ::-1].copy(), ~in_plate)):
+        ev, eg = compare(V, FF, h, kernel, P, ins)
+        assert ev <= TOL and eg <= TOL, (kernel, thickness_h, ev, eg)
+
+
+# a plate 0.176 h thick (a fuzz run's seed 174), and a particle 1.04e-11 h from one of its corners,
+# just beyond the surface tolerance tau (1e-11 h), on the fluid side: off by 3.1e-6 before the fix
+PLATE_V = np.array([
+    [0.20193629902172427, -0.551803350720354, -0.1732145049374714],
+    [0.16185691671839686, -0.5540977761999125, -0.20505234543954923],
+    [0.396715565487348, 0.061986579673014186, -0.4626477012695831],
+    [0.35663618318402057, 0.05969215419345575, -0.49448554177166093],
+    [-0.35663618318402057, -0.05969215419345575, 0.49448554177166093],
+    [-0.396715565487348, -0.061986579673014186, 0.4626477012695831],
+    [-0.16185691671839686, 0.5540977761999125, 0.20505234543954923],
+    [-0.20193629902172427, 0.551803350720354, 0.1732145049374714]])
+PLATE_F = np.array([[1, 3, 0], [4, 1, 0], [0, 3, 2], [2, 4, 0], [1, 7, 3], [5, 1, 4], [5, 7, 1], [3, 7, 2],
+                    [6, 4, 2], [2, 7, 6], [6, 5, 4], [7, 5, 6]])
+PLATE_H = 0.29156983270171344
+PLATE_X = np.array([[-0.3967155654897059, -0.0619865796730466, 0.4626477012676524]])
+
+
+def test_boundary_next_to_the_fuzz_plate_corner():
+    """The fuzz run's case through the whole runtime: the particle takes the exact path (2) and is
+    within 1e-12 of the reference (it was off by 3.1e-6)."""
+    sc = prepare_mesh((PLATE_V, PLATE_F), fluid="outside", h=PLATE_H, kernel="cubic")
+    got = boundary_for(sc).evaluate(PLATE_X, diagnostics=True)
+    want = Reference(PLATE_V, PLATE_F, PLATE_H, "cubic").gamma_solid(PLATE_X)
+    assert got.diagnostics["path"][0] == 2
+    assert abs(got.gamma_solid[0] - want[0]) < TOL

@@ -30,9 +30,10 @@ Differences of antiderivatives over an interval [A, B] of the edge are taken dir
 
 Cost-saving identities (not in the numpy reference, same mathematics):
 - the part of each sub-triangle's wedge outside the ball has a constant radial integral, and its
-  coefficient depends on d only; summed over the three signed sub-triangles the wedge angles add
-  up to Span = 2 pi (foot inside) or 0 (outside), so the outside angle is Span - sum of the
-  in-ball angles, and is exactly 0 without any atan2 when all three corners lie in the ball;
+  coefficient depends on d only: the three sub-triangles' outside angles (those the edge's parts
+  beyond the ball subtend at the foot, as in the reference; not 2 pi or 0 less the in-ball angles,
+  which loses their digits near the foot's corner) are multiplied as complex numbers and taken
+  with one atan2, and are exactly 0 without any when all three corners lie in the ball;
 - the kernel pieces' slot sums are folded into one coefficient set per interval;
 - for poly6, a triangle wholly inside the ball takes the split F(r) = r^3 g(r^2):
   R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t, a degree-6 polynomial (12-point rule) plus the
@@ -296,44 +297,68 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     """One sub-triangle (foot, a_i, a_j), signed by ell_s != 0, on the part of its edge inside the
     ball of radius b (b2 = b^2) of kernel piece p.
 
-    Returns (ok, X, Y, PX, PY, mR, sW): X + iY has the argument Delta Psi over the interval (its
-    conjugate for a negative sub-triangle), PX + iPY the argument of the in-plane angle Delta Phi
-    (when need_phi), mR = -sig |d| (G_R moment sum), sW = sig (G_W moment sum); ok False when the
-    edge misses that ball.
+    Returns (ok, X, Y, PX, PY, eP, mR, sW): X + iY has the argument Delta Psi over the interval (its
+    conjugate for a negative sub-triangle); PX + iPY the argument of the in-plane angle the edge's
+    parts outside the ball subtend (when need_phi; eP its octant estimate); mR = -sig |d| (G_R moment
+    sum), sW = sig (G_W moment sum); ok False when the edge misses that ball (X + iY = 1 then).
+
+    The outside angle is taken from the outside parts themselves, as the reference does, not as
+    the triangle's span less the in-ball angles: near the foot's own corner or edge the in-ball
+    angles are each about pi/2 and carry the rounding of l and t relative to their size (l, t ~
+    1e-12 h with 4e-17 h absolute error on a plate's far sheet), which that difference kept.
     """
     l = abs(ell_s)
     d2 = adv * adv
     l2 = ell_s * ell_s
     c2 = d2 + l2
-    if c2 >= b2:
-        return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
+    PX = 1.0
+    PY = 0.0
+    eP = 0.0
+    ok = True
+    A = t0
+    rA = ri
+    B = t1
+    rB = rj
+    tb = 0.0
     inA = uui < b2
     inB = uuj < b2
-    if inA and inB:
-        A = t0
-        rA = ri
-        B = t1
-        rB = rj
-    else:
+    if c2 >= b2:
+        ok = False
+    elif not (inA and inB):
         tb = math.sqrt(b2 - c2)
-        if inA:
-            A = t0
-            rA = ri
-        elif t0 >= 0.0:
-            return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
-        else:
-            A = -tb
-            rA = b
-        if inB:
-            B = t1
-            rB = rj
-        elif t1 <= 0.0:
-            return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
-        else:
-            B = tb
-            rB = b
+        if not inA:
+            if t0 >= 0.0:
+                ok = False
+            else:
+                A = -tb
+                rA = b
+        if not inB:
+            if t1 <= 0.0:
+                ok = False
+            else:
+                B = tb
+                rB = b
         if A >= B:
-            return False, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0
+            ok = False
+    if need_phi and not (inA and inB):
+        # the edge's parts outside the ball, [t0, lo] and [hi, t1] (empty, or the whole edge when it
+        # misses the ball: tb = 0 there); [v, w] subtends arg((l^2 + v w) + i l (w - v)) at the
+        # foot. Together they subtend at most pi, so one octant estimate of the product holds
+        # (taken with |PY|: a product near pi may round to a slightly negative PY)
+        lo = min(max(-tb, t0), t1)
+        hi = max(min(tb, t1), t0)
+        X1 = l2 + t0 * lo
+        Y1 = l * (lo - t0)
+        X2 = l2 + hi * t1
+        Y2 = l * (t1 - hi)
+        PX = X1 * X2 - Y1 * Y2
+        PY = X1 * Y2 + Y1 * X2
+        eP = _octant(PX, abs(PY))
+        if ell_s < 0.0:
+            PY = -PY
+            eP = -eP
+    if not ok:
+        return False, 1.0, 0.0, PX, PY, eP, 0.0, 0.0
     # Psi(t) = atan2(t l (l^2 + t^2), (r + |d|)(l^2 r + |d| t^2)); the difference in one argument
     yA = A * l * (l2 + A * A)
     xA = (rA + adv) * (l2 * rA + adv * A * A)
@@ -341,11 +366,6 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     xB = (rB + adv) * (l2 * rB + adv * B * B)
     X = xA * xB + yA * yB
     Y = yB * xA - yA * xB
-    PX = 1.0
-    PY = 0.0
-    if need_phi:
-        PX = l2 + A * B
-        PY = l * (B - A)
     dk1 = 0.0
     if _ODD[kid] != 0:  # Delta asinh(t / c), without cancellation
         if A >= 0.0:
@@ -356,8 +376,8 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
             dk1 = math.log((B + rB) * (rA - A) / c2)
     sR, sW = _moments(A, B, rA, rB, c2, l, d2, dk1, kid, p)
     if ell_s < 0.0:
-        return True, X, -Y, PX, -PY, adv * sR, -sW
-    return True, X, Y, PX, PY, -adv * sR, sW
+        return True, X, -Y, PX, PY, eP, adv * sR, -sW
+    return True, X, Y, PX, PY, eP, -adv * sR, sW
 
 
 def _atan_decimal(x):
@@ -515,13 +535,6 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
         if ad <= 8.0 * _EPS * math.sqrt(umin2):
             sgn = 1.0 if side >= 0.0 else -1.0
     d = sgn * ad
-    # angle the triangle spans around the foot point
-    if el_0 > 0.0 and el_1 > 0.0 and el_2 > 0.0:
-        span = _TWO_PI
-    elif el_0 < 0.0 or el_1 < 0.0 or el_2 < 0.0:
-        span = 0.0
-    else:
-        span = _span(el_0, t0_0, t1_0) + _span(el_1, t0_1, t1_1) + _span(el_2, t0_2, t1_2)
     nb = _NB[kid]
     odd = _ODD[kid] != 0
     umax2 = max(uu0, uu1, uu2)
@@ -540,6 +553,14 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
     t1s = (t1_0, t1_1, t1_2)
     uus = (uu0, uu1, uu2, uu0)
     rs = (r0, r1, r2, r0)
+    # the triangle's whole angle around the foot (2 pi inside, 0 outside; -1: the foot on an edge
+    # line), the outside angle of a piece whose ball no edge enters
+    if el_0 > 0.0 and el_1 > 0.0 and el_2 > 0.0:
+        span = _TWO_PI
+    elif el_0 < 0.0 or el_1 < 0.0 or el_2 < 0.0:
+        span = 0.0
+    else:
+        span = -1.0
     R = 0.0
     Wt = 0.0
     sphi0 = 0.0
@@ -556,19 +577,22 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
         eQ = 0.0
         mR = 0.0
         sW = 0.0
+        entered = False
         # the three edges in one loop over homogeneous tuples: one inlined copy of _interval (LLVM
         # unrolls the loop), not three for numba to type
         for e in range(3):
             el = els[e]
             if el == 0.0:
                 continue
-            ok, X, Y, PX, PY, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e], rs[e + 1],
-                                                 bb2, bb, kid, p, need_phi)
+            ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e],
+                                                     rs[e + 1], bb2, bb, kid, p, need_phi)
+            if need_phi:
+                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
+                eQ += eo
             if ok:
+                entered = True
                 PR, PI = PR * X - PI * Y, PR * Y + PI * X
                 eP += _octant(X, Y)
-                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
-                eQ += _octant(PX, PY)
                 mR += rr
                 sW += ww
         if PI != 0.0 or PR != 1.0:
@@ -579,21 +603,21 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
             else:
                 R += sgn * (_GRID[kid, p] * psi + mR)
                 Wt += sW
-            if need_phi:
-                phi = _unwrap(QR, QI, eQ)
-                if p == 0:
-                    sphi0 = phi
-                else:
-                    sphi1 = phi
+        if need_phi:  # the angle outside this piece's ball, summed over the sub-triangles
+            phi = _unwrap(QR, QI, eQ) if entered or span < 0.0 else span
+            if p == 0:
+                sphi0 = phi
+            else:
+                sphi1 = phi
     # constant radial parts over the angles outside the balls
     if nb == 1:
         if need_last:
-            O = span - sphi0
+            O = sphi0
             gri = _GRI[kid, 0]
             R += (-d * (_GRSUM[kid] - _poly(kid, _GR, np.int64(0), ad)) + sgn * gri * (1.0 - ad)) * O
             Wt += (_GWSUM[kid] - _poly(kid, _GW, np.int64(0), ad)) * O
     else:
-        O1 = span - sphi1 if need_last else 0.0
+        O1 = sphi1 if need_last else 0.0
         gri_l = _GRI[kid, nb - 1]
         ndG_one = -d * (_GRSUM[kid] + gri_l)
         ndG_pt = -d * _poly(kid, _GR, pt, ad) - sgn * _GRI[kid, pt]
@@ -602,7 +626,7 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
             R += (ndG_one - ndG_pt) * O1
             Wt += (_GWSUM[kid] - GW_pt) * O1
         if pt == 0:
-            O0 = span - sphi0 if need_inner else 0.0
+            O0 = sphi0 if need_inner else 0.0
             if O0 != O1:
                 ndG_1 = -d * _poly(kid, _GR, np.int64(1), ad) - sgn * _GRI[kid, 1]
                 R += (ndG_1 - ndG_pt) * (O0 - O1)
@@ -760,15 +784,6 @@ def _seg2(adv, ell, t0, t1):
     elif t1 < 0.0:
         ts = t1
     return adv * adv + ell * ell + ts * ts
-
-
-@inner_fused
-def _span(ell, t0, t1):
-    if ell == 0.0:
-        return 0.0
-    l = abs(ell)
-    a = _atan2(l * (t1 - t0), l * l + t0 * t1)
-    return a if ell > 0.0 else -a
 
 
 # ---------------------------------------------------------------------------------------
