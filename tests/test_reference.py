@@ -243,3 +243,61 @@ def test_points_on_the_edges_of_a_cad_mesh_resolve():
     step = 1e-6 * h * normal
     want = 0.5 * (ref.gamma_solid(mid + step) + ref.gamma_solid(mid - step))
     assert np.abs(got - want).max() < 1e-10
+
+
+# a turned box (a fuzz run's seed 74) and two points 3.9e-11 h from its edges, more than h from
+# every other feature; and a turned step (seed 33) with points 1.1e-11 h from an edge and 2.2e-11 h
+# from its reflex vertex. At the fixed step 100 tau neither the pseudo-normal (one face's normal,
+# running along the other face) nor any of the three generic directions (each within 3 degrees of
+# one of the faces) cleared the surface, and the reference refused them.
+TURNED_BOX_V = np.array([
+    [-0.17842687948318123, -0.06078543635964284, -1.633630034183284],
+    [0.2880466443474358, -1.3700990001324924, -1.1104620511298884],
+    [-0.23884565983398426, 0.4031593712821807, -0.41866082457410425],
+    [0.22762786399663276, -0.9061541924906688, 0.10450715847929104],
+    [-1.0442207827421264, -0.34333655918974604, -1.5687906011859098],
+    [-0.5777472589115094, -1.6526501229625956, -1.0456226181325143],
+    [-1.1046395630929293, 0.12060824845207752, -0.3538213915767302],
+    [-0.6381660392623123, -1.1887053153207718, 0.1693465914766651]])
+TURNED_BOX_F = np.array([[0, 2, 3], [0, 3, 1], [4, 5, 7], [4, 7, 6], [0, 1, 5], [0, 5, 4], [2, 6, 7], [2, 7, 3],
+                         [0, 4, 6], [0, 6, 2], [1, 3, 7], [1, 7, 5]])
+TURNED_BOX_X = np.array([[-0.1378539092181671, -1.0254288662994855, 0.1318781423201012],
+                         [-0.6837763688928238, -0.22570582343375462, -1.5957843364417972]])
+TURNED_STEP_V = np.array([
+    [-0.10316219186308917, -1.0797522976014169, -1.4011262054120954],
+    [-1.317187187914623, -0.33138106698315484, -1.6303811212779804],
+    [-1.4006564583740762, -0.28143069784506014, -1.025311435257274],
+    [-0.8446494422521216, -0.624174592114855, -0.9203157868015569],
+    [-0.9620750220989704, -0.553903808300419, -0.06909642981380604],
+    [-0.3040570421693911, -0.9595311446488862, 0.055162837596361425],
+    [0.31629286737389983, -0.39879756271473243, -1.3994773582889217],
+    [-0.8977321286776342, 0.3495736679035296, -1.6287322741548067],
+    [-0.9812013991370871, 0.3995240370416243, -1.0236625881341004],
+    [-0.42519438301513257, 0.05678014277182947, -0.9186669396783832],
+    [-0.5426199628619816, 0.12705092658626554, -0.06744758269063234],
+    [0.11539801706759789, -0.2785764097622017, 0.05681168471953513]])
+TURNED_STEP_F = np.array([[1, 3, 2], [7, 8, 9], [3, 5, 4], [9, 10, 11], [3, 0, 5], [9, 11, 6], [0, 3, 1], [6, 7, 9],
+                          [0, 1, 7], [0, 7, 6], [1, 2, 8], [1, 8, 7], [2, 3, 9], [2, 9, 8], [3, 4, 10], [3, 10, 9],
+                          [4, 5, 11], [4, 11, 10], [5, 0, 6], [5, 6, 11]])
+TURNED_STEP_X = np.array([[0.28998517773266697, -0.3830542981474693, -1.2087726184169925],
+                          [-0.425194383025633, 0.05678014276387873, -0.9186669396743182]])
+
+
+def test_points_beside_turned_edges_resolve_with_a_grown_step():
+    """Where no direction clears the surface at 100 tau, the two-sided step grows tenfold (to at
+    most 1e-5 h), as the runtime's does. Truth: on the box, the quarter ball of a convex
+    right-angled edge (1/4 of the solid fraction, 3/4 from the container's side; 3.9e-11 h off the
+    edge moves it by less than 1e-10); on the step, the mean of the values 1e-6 h to either side
+    along random directions (gamma' is C^1 with a Lipschitz gradient, so to ~1e-12)."""
+    h_box, h_step = 0.3120383929994276, 0.6396789172451224
+    for F, frac in ((TURNED_BOX_F, 0.25), (TURNED_BOX_F[:, ::-1], 0.75)):
+        got = reference.Reference(TURNED_BOX_V, F, h_box, "cubic").gamma_solid(TURNED_BOX_X)
+        assert np.abs(got - frac).max() < 1e-9
+    rng = np.random.default_rng(5)
+    for F in (TURNED_STEP_F, TURNED_STEP_F[:, ::-1]):
+        ref = reference.Reference(TURNED_STEP_V, F, h_step, "cubic")
+        got = ref.gamma_solid(TURNED_STEP_X)
+        for u in rng.normal(size=(4, 3)):
+            step = 1e-6 * h_step * u / np.linalg.norm(u)
+            want = 0.5 * (ref.gamma_solid(TURNED_STEP_X + step) + ref.gamma_solid(TURNED_STEP_X - step))
+            assert np.abs(got - want).max() < 1e-10

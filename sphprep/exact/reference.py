@@ -428,6 +428,8 @@ PAIR_CHUNK = 20000
 #: relative size of the "on the surface" band (units of h) and of the two-sided step
 TAU_REL = 1e-11
 ETA_FACTOR = 100.0
+#: the largest two-sided step (units of h), where no smaller one clears the surface
+ETA_MAX = 1e-5
 _GENERIC_DIRS = [np.array(v) / np.linalg.norm(v) for v in ([0.5377, 0.8191, -0.2010], [-0.3187, 0.2213, 0.9216],
                                                             [0.8417, -0.4903, 0.2262])]
 
@@ -435,28 +437,40 @@ _GENERIC_DIRS = [np.array(v) / np.linalg.norm(v) for v in ([0.5377, 0.8191, -0.2
 def two_sided_mean(evaluate, Xa, first_dir, tau, failure: str):
     """Value at points on a surface as the mean of the values a small step ``ETA_FACTOR * tau``
     to either side, along ``first_dir`` (the pseudo-normal) or, where that step does not clear the
-    surface, along fixed generic directions. ``evaluate(X, True, False, resolve=False)`` returns
-    (values, _, distance to the surface). Shared by the mesh reference and the exact cone."""
+    surface, along fixed generic directions; where none of them clears it, the same with the step
+    grown tenfold, up to ``ETA_MAX`` (as the runtime does). ``evaluate(X, True, False,
+    resolve=False)`` returns (values, _, distance to the surface). Shared by the mesh reference
+    and the exact cone.
+
+    Why the growth: a point within a few tau of an edge or vertex and nearest to one face gets
+    that face's normal, whose step runs along the other faces; a generic direction nearly parallel
+    to one of the (randomly turned) faces fails too. Rotated boxes and steps had points 1e-11 h off
+    an edge or vertex that no direction cleared at 100 tau. The mean's error is O(eta^2) (1e-10 at
+    the cap, reached only where nothing smaller clears the surface)."""
     eta = ETA_FACTOR * tau
+    clear = 0.05 * eta  # both points farther than 5 tau from the surface: their sides are reliable
     out = np.full(len(Xa), np.nan)
     todo = np.arange(len(Xa))
-    for u_dir in [first_dir] + [np.broadcast_to(g, first_dir.shape) for g in _GENERIC_DIRS]:
-        u = u_dir[todo]
-        nrm = np.linalg.norm(u, axis=1)
-        ok_dir = nrm > 0
-        u = u / np.where(ok_dir, nrm, 1.0)[:, None]
-        Xs = np.concatenate([Xa[todo] + eta * u, Xa[todo] - eta * u])
-        v2, _, b2 = evaluate(Xs, True, False, resolve=False)
-        m = len(todo)
-        ok = ok_dir & (b2[:m] > 0.05 * eta) & (b2[m:] > 0.05 * eta)
-        out[todo[ok]] = 0.5 * (v2[:m] + v2[m:])[ok]
-        todo = todo[~ok]
-        if len(todo) == 0:
+    while len(todo):
+        for u_dir in [first_dir] + [np.broadcast_to(g, first_dir.shape) for g in _GENERIC_DIRS]:
+            u = u_dir[todo]
+            nrm = np.linalg.norm(u, axis=1)
+            ok_dir = nrm > 0
+            u = u / np.where(ok_dir, nrm, 1.0)[:, None]
+            Xs = np.concatenate([Xa[todo] + eta * u, Xa[todo] - eta * u])
+            v2, _, b2 = evaluate(Xs, True, False, resolve=False)
+            m = len(todo)
+            ok = ok_dir & (b2[:m] > clear) & (b2[m:] > clear)
+            out[todo[ok]] = 0.5 * (v2[:m] + v2[m:])[ok]
+            todo = todo[~ok]
+            if len(todo) == 0:
+                break
+        if eta >= ETA_MAX:
             break
-    if len(todo):  # pragma: no cover - needs a surface folded within eta of itself
+        eta = min(10.0 * eta, max(ETA_MAX, ETA_FACTOR * tau))
+    if len(todo):  # pragma: no cover - needs a surface folded within 1e-5 h of itself
         raise SphprepError(failure)
     return out
-
 
 
 class Reference:
