@@ -691,7 +691,7 @@ class Reference:
         clearly off the surface (a sharp spike) is replaced by a generic one.
         """
         return two_sided_mean(self._evaluate, Xa, pn, tau,
-                              "cannot resolve points lying on the surface where it folds onto itself within 1e-9 h")
+                              "cannot resolve points lying on the surface where it folds onto itself within 1e-5 h")
 
     # ---- public ---------------------------------------------------------------------
     def _scaled(self, points):
