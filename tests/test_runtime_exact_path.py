@@ -327,8 +327,9 @@ def _rotated_plate(thickness, seed):
 @pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("thickness_h", [0.176, 1.0 / 3.0, 1.0 / 6.0])
 def test_points_next_to_a_thin_plate_corners_and_rims(kernel, thickness_h):
-    """Points 3e-11 h to 1e-6 h from a thin plate's corners and rim edges: the far sheet's triangles see
-    the particle's foot as close to their own corner or edge, 0.18 h to h/6 below. The in-plane angle
+    """Points 3e-11 h to 1e-6 h from a thin plate's corners and edges (rims and face diagonals): the
+    far sheet's triangles see the particle's foot as close to their own corner or edge, 0.18 h to
+    h/6 below. The in-plane angle
     outside the ball is then a small difference of two angles near pi/2, each carrying the rounding
     of the foot's offsets (4e-17 h absolute against 1e-11 h). Taking it as span less the in-ball
     angles was off by up to 1.2e-7 here (3.1e-6 at 1.04e-11 h from a corner)."""

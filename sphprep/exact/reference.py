@@ -467,7 +467,7 @@ def two_sided_mean(evaluate, Xa, first_dir, tau, failure: str):
                 break
         if eta >= ETA_MAX:
             break
-        eta = min(10.0 * eta, max(ETA_MAX, ETA_FACTOR * tau))
+        eta = min(10.0 * eta, ETA_MAX)  # only reached while eta < ETA_MAX
     if len(todo):  # pragma: no cover - needs a surface folded within 1e-5 h of itself
         raise SphprepError(failure)
     return out

@@ -595,7 +595,7 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
                 eP += _octant(X, Y)
                 mR += rr
                 sW += ww
-        if PI != 0.0 or PR != 1.0:
+        if entered:
             psi = _unwrap(PR, PI, eP)  # sum over sub-triangles of sig * Delta Psi
             if odd:
                 R += sgn * (_poly(kid, _KPR, p, ad) * psi + mR)
