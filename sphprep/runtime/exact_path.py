@@ -37,7 +37,8 @@ Cost-saving identities (not in the numpy reference, same mathematics):
 - the kernel pieces' slot sums are folded into one coefficient set per interval;
 - for poly6, a triangle wholly inside the ball takes the split F(r) = r^3 g(r^2):
   R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t, a degree-6 polynomial (12-point rule) plus the
-  Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball`);
+  Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball_batch`, over a
+  batch of such triangles in one loop that LLVM vectorises);
 - atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
 - the per-triangle pieces are always inlined (``jit.inlined_fused``), so that a triangle is one body;
 - multiplies and adds may fuse (``jit.CONTRACT``).
@@ -67,6 +68,9 @@ import math
 from decimal import Decimal, localcontext
 
 import numpy as np
+from numba.core import cgutils, types
+from numba.extending import intrinsic
+from numba.np.arrayobj import populate_array
 
 from sphprep.errors import SphprepError
 
@@ -195,7 +199,7 @@ _INV = np.array([0.0] + [1.0 / m for m in range(1, 12)])  # 1/m
 
 def _even_tables():
     """Per kernel: 1 if it is one polynomial piece in r^2 of degree <= 3 (poly6), with the
-    coefficients of g(s) = F(r) / r^3 and of W in s = r^2 (``_in_ball``)."""
+    coefficients of g(s) = F(r) / r^3 and of W in s = r^2 (``_in_ball_batch``)."""
     even = np.zeros(3, np.int64)
     gc = np.zeros((3, 4))
     wc = np.zeros((3, 4))
@@ -226,8 +230,15 @@ QUADRATURE = np.array([
     (_QA2, _QA2, _QW2), (_QA2, 1.0 - 2.0 * _QA2, _QW2), (1.0 - 2.0 * _QA2, _QA2, _QW2),
     (_QB, _QC, _QW3), (_QC, _QB, _QW3), (_QB, _QD, _QW3), (_QD, _QB, _QW3), (_QC, _QD, _QW3), (_QD, _QC, _QW3)])
 
+#: poly6's triangles wholly inside the ball go through a batch of BATCH at a time (:func:`_in_ball_batch`),
+#: held in one stack buffer of _B_ROWS rows of BATCH doubles: the corners relative to x (rows _B_U..+8),
+#: the edges b - a and c - a (_B_E..+5), the triangle's place in the candidate list (_B_K), the
+#: outputs, and the places of the triangles the split cannot take (_B_REDO)
+BATCH = 32
+_B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO, _B_ROWS = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24, 25
+
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
-#: below about 1e-13 (|num, den| against the operands' size, see _in_ball); near an edge it is not
+#: below about 1e-13 (|num, den| against the operands' size, see _in_ball_batch); near an edge it is not
 _VOS_CLEAR2 = 1e-5
 
 
@@ -492,11 +503,11 @@ def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2)
 
 @inner_fused
 def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
-          s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, xinf, kid, side):
+          s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, kid, side):
     """(R_t, ∫_t W dA in units of h, dist^2) of one triangle from its corners u relative to the point
     (units of h), unit normal n and unit edge directions s_i (a_i -> a_{i+1}); zeros and
     dist^2 >= 1 for a triangle farther than h.  ``ltij``: corner i precedes corner j in the global
-    vertex order (used only to break exact distance ties); ``xinf`` = |x|_inf / h."""
+    vertex order (used only to break exact distance ties)."""
     uu0 = u00 * u00 + u01 * u01 + u02 * u02
     uu1 = u10 * u10 + u11 * u11 + u12 * u12
     uu2 = u20 * u20 + u21 * u21 + u22 * u22
@@ -653,6 +664,12 @@ def _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh):
 def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
     """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) from raw coordinates (frame on the fly)."""
     u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
+    return _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side, lt01, lt12, lt20)
+
+
+@inlined_fused
+def _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side, lt01, lt12, lt20):
+    """:func:`_tri` from the corners relative to x, in units of h."""
     if _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
         return 0.0, 0.0, 0.0, 0.0, 0.0, 2.0
     e00 = u10 - u00
@@ -675,14 +692,13 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
     i0 = 1.0 / math.sqrt(e00 * e00 + e01 * e01 + e02 * e02)
     i1 = 1.0 / math.sqrt(e10 * e10 + e11 * e11 + e12 * e12)
     i2 = 1.0 / math.sqrt(e20 * e20 + e21 * e21 + e22 * e22)
-    xinf = max(abs(x0), abs(x1), abs(x2)) * invh
     R, Wt, dist2 = _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
                          e00 * i0, e01 * i0, e02 * i0, e10 * i1, e11 * i1, e12 * i1, e20 * i2, e21 * i2, e22 * i2,
-                         lt01, lt12, lt20, xinf, kid, side)
+                         lt01, lt12, lt20, kid, side)
     return R, Wt, n0, n1, n2, dist2
 
 
-@inner_fused
+@inlined_fused
 def _add_moments(q, w, m1, m2, m3):
     wq = w * q
     return m1 + wq, m2 + wq * q, m3 + wq * q * q
@@ -717,10 +733,11 @@ def _quadrature_moments(G00, G11, G22, G01, G02, G12):
     return m1, m2, m3
 
 
-@inlined_fused
-def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
-    """One triangle wholly inside the ball, for a kernel that is one even polynomial (poly6):
-    (ok, Rq, sw, N0, N1, N2, X, Y, d^2 / h^2), else ok False.
+@inner_fused
+def _in_ball_batch(buf, n, kid, tau2):
+    """The first ``n`` triangles of the batch ``buf`` (rows as :data:`_B_U` .. :data:`_B_Y`), each
+    wholly inside the ball, for a kernel that is one even polynomial (poly6): per triangle ok (1.0 or
+    0.0), Rq, sw, N, X and Y into its output rows.
 
     The same R_t and ∫ W dA as :func:`_core`, in the other split of the potential: with F(r) =
     r^3 g(r^2), R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t. The first part is a polynomial of
@@ -728,52 +745,53 @@ def _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, tau2):
     Oosterom-Strackee form (Y the triple product, X = r0 r1 r2 + (u0·u1) r2 + (u0·u2) r1 +
     (u1·u2) r0), whose argument the caller sums over triangles with one atan2 per few of them.
     Rq = Y g_mean / 2, and the gradient term is -sw N (N = (b - a) x (c - a), units of h).
-    Not ok: a corner outside the ball, x within 10 tau of the triangle's plane (where ``side``
-    decides), or near an edge or corner line where the atan2's operands lose digits (_VOS_CLEAR2)."""
-    u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
-    uu0 = u00 * u00 + u01 * u01 + u02 * u02
-    uu1 = u10 * u10 + u11 * u11 + u12 * u12
-    uu2 = u20 * u20 + u21 * u21 + u22 * u22
-    if uu0 >= 1.0 or uu1 >= 1.0 or uu2 >= 1.0:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
-    # edges from the world coordinates (exact to the corners' own rounding)
-    e10 = (b0 - a0) * invh
-    e11 = (b1 - a1) * invh
-    e12 = (b2 - a2) * invh
-    e20 = (c0 - a0) * invh
-    e21 = (c1 - a1) * invh
-    e22 = (c2 - a2) * invh
-    N0 = e11 * e22 - e12 * e21
-    N1 = e12 * e20 - e10 * e22
-    N2 = e10 * e21 - e11 * e20
-    NN = N0 * N0 + N1 * N1 + N2 * N2
-    # the triple product from the nearest corner: its error is eps |u_min| |N|
-    if uu0 <= uu1 and uu0 <= uu2:
-        Y = u00 * N0 + u01 * N1 + u02 * N2
-        umin2 = uu0
-    elif uu1 <= uu2:
-        Y = u10 * N0 + u11 * N1 + u12 * N2
-        umin2 = uu1
-    else:
-        Y = u20 * N0 + u21 * N1 + u22 * N2
-        umin2 = uu2
-    if Y * Y <= 100.0 * tau2 * NN:
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
-    r0 = math.sqrt(uu0)
-    r1 = math.sqrt(uu1)
-    r2 = math.sqrt(uu2)
-    P = r0 * r1 * r2
-    G01 = u00 * u10 + u01 * u11 + u02 * u12
-    G02 = u00 * u20 + u01 * u21 + u02 * u22
-    G12 = u10 * u20 + u11 * u21 + u12 * u22
-    X = P + G01 * r2 + G02 * r1 + G12 * r0
-    # the angle's error is about eps (3 |u_min| |N| + 16 P) / |X + iY|: kept below ~1e-13
-    if X * X + Y * Y < _VOS_CLEAR2 * (9.0 * umin2 * NN + 256.0 * P * P):
-        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0
-    m1, m2, m3 = _quadrature_moments(uu0, uu1, uu2, G01, G02, G12)
-    gmean = _EVG[kid, 0] + _EVG[kid, 1] * m1 + _EVG[kid, 2] * m2 + _EVG[kid, 3] * m3
-    wmean = _EVW[kid, 0] + _EVW[kid, 1] * m1 + _EVW[kid, 2] * m2 + _EVW[kid, 3] * m3
-    return True, 0.5 * Y * gmean, 0.5 * wmean, N0, N1, N2, X, Y, Y * Y / NN
+    Not ok: x within 10 tau of the triangle's plane (where ``side`` decides), or near an edge or
+    corner line where the atan2's operands lose digits (_VOS_CLEAR2); the caller takes those
+    through :func:`_core`. One loop without calls or exits over rows of one local buffer: LLVM
+    vectorises it (8 triangles a step with AVX-512; 45 -> 20 ns a triangle on the bunny at h = 4
+    edges, gathering included)."""
+    gc0, gc1, gc2, gc3 = _EVG[kid, 0], _EVG[kid, 1], _EVG[kid, 2], _EVG[kid, 3]
+    wc0, wc1, wc2, wc3 = _EVW[kid, 0], _EVW[kid, 1], _EVW[kid, 2], _EVW[kid, 3]
+    for q in range(n):
+        u00, u01, u02 = buf[q], buf[BATCH + q], buf[2 * BATCH + q]
+        u10, u11, u12 = buf[3 * BATCH + q], buf[4 * BATCH + q], buf[5 * BATCH + q]
+        u20, u21, u22 = buf[6 * BATCH + q], buf[7 * BATCH + q], buf[8 * BATCH + q]
+        # edges from the world coordinates (exact to the corners' own rounding)
+        e10, e11, e12 = buf[9 * BATCH + q], buf[10 * BATCH + q], buf[11 * BATCH + q]
+        e20, e21, e22 = buf[12 * BATCH + q], buf[13 * BATCH + q], buf[14 * BATCH + q]
+        uu0 = u00 * u00 + u01 * u01 + u02 * u02
+        uu1 = u10 * u10 + u11 * u11 + u12 * u12
+        uu2 = u20 * u20 + u21 * u21 + u22 * u22
+        N0 = e11 * e22 - e12 * e21
+        N1 = e12 * e20 - e10 * e22
+        N2 = e10 * e21 - e11 * e20
+        NN = N0 * N0 + N1 * N1 + N2 * N2
+        # the triple product from the nearest corner: its error is eps |u_min| |N|
+        first = uu0 <= uu1
+        Y = (u00 * N0 + u01 * N1 + u02 * N2) if first else (u10 * N0 + u11 * N1 + u12 * N2)
+        umin2 = uu0 if first else uu1
+        if uu2 < umin2:
+            Y = u20 * N0 + u21 * N1 + u22 * N2
+            umin2 = uu2
+        r0 = math.sqrt(uu0)
+        r1 = math.sqrt(uu1)
+        r2 = math.sqrt(uu2)
+        P = r0 * r1 * r2
+        G01 = u00 * u10 + u01 * u11 + u02 * u12
+        G02 = u00 * u20 + u01 * u21 + u02 * u22
+        G12 = u10 * u20 + u11 * u21 + u12 * u22
+        X = P + G01 * r2 + G02 * r1 + G12 * r0
+        # the angle's error is about eps (3 |u_min| |N| + 16 P) / |X + iY|: kept below ~1e-13
+        ok = Y * Y > 100.0 * tau2 * NN and X * X + Y * Y >= _VOS_CLEAR2 * (9.0 * umin2 * NN + 256.0 * P * P)
+        m1, m2, m3 = _quadrature_moments(uu0, uu1, uu2, G01, G02, G12)
+        buf[_B_OK * BATCH + q] = 1.0 if ok else 0.0
+        buf[_B_RQ * BATCH + q] = 0.5 * Y * (gc0 + gc1 * m1 + gc2 * m2 + gc3 * m3)
+        buf[_B_SW * BATCH + q] = 0.5 * (wc0 + wc1 * m1 + wc2 * m2 + wc3 * m3)
+        buf[_B_N * BATCH + q] = N0
+        buf[(_B_N + 1) * BATCH + q] = N1
+        buf[(_B_N + 2) * BATCH + q] = N2
+        buf[_B_X * BATCH + q] = X
+        buf[_B_Y * BATCH + q] = Y
 
 
 @inner_fused
@@ -808,6 +826,60 @@ def _triangle_corners(ids, k, V, F):
 
 
 @inner_fused
+def _add_batch(buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best):
+    """The batch's ``nb`` in-ball triangles (:func:`_in_ball_batch`) added to triangle_sum9's running
+    sums; the places (in the candidate list) of those the split cannot take go to row _B_REDO, for
+    triangle_sum9's own call of :func:`_tri_rel` (one copy of it: both triangles of an edge must
+    round alike for their large terms to cancel). Returns the sums and the number of those."""
+    _in_ball_batch(buf, nb, kid, tau2)
+    n_redo = 0
+    for q in range(nb):
+        if buf[_B_OK * BATCH + q] == 0.0:
+            buf[_B_REDO * BATCH + n_redo] = buf[_B_K * BATCH + q]
+            n_redo += 1
+            continue
+        X = buf[_B_X * BATCH + q]
+        Y = buf[_B_Y * BATCH + q]
+        N0 = buf[_B_N * BATCH + q]
+        N1 = buf[(_B_N + 1) * BATCH + q]
+        N2 = buf[(_B_N + 2) * BATCH + q]
+        sw = buf[_B_SW * BATCH + q]
+        R += buf[_B_RQ * BATCH + q]
+        g0 -= sw * N0
+        g1 -= sw * N1
+        g2 -= sw * N2
+        # the solid angles' arguments multiplied as complex numbers, one atan2 per 7 (octant
+        # estimates, each within pi/8, then unwrap exactly)
+        PR, PI = PR * X - PI * Y, PR * Y + PI * X
+        est += _octant(X, Y)
+        n_prod += 1
+        if n_prod == 7:
+            ang += _unwrap(PR, PI, est)
+            PR, PI, est, n_prod = 1.0, 0.0, 0.0, 0
+        # |height| <= distance: a lower bound, and the triangle is within h (a division only when lower)
+        NN = N0 * N0 + N1 * N1 + N2 * N2
+        if Y * Y < best * NN:
+            best = Y * Y / NN
+    return R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo
+
+
+@intrinsic
+def _batch_buffer(typingctx):
+    """An array of BATCH * _B_ROWS doubles on the caller's stack: no allocation (the runtime runs
+    without numba's reference counting), and LLVM knows it aliases nothing else."""
+    array = types.Array(types.float64, 1, "C")
+
+    def codegen(context, builder, signature, args):
+        n = BATCH * _B_ROWS
+        data = cgutils.alloca_once(builder, context.get_value_type(types.float64), size=n)
+        out = context.make_array(array)(context, builder)
+        intp = context.get_value_type(types.intp)
+        populate_array(out, data=data, shape=[intp(n)], strides=[intp(8)], itemsize=intp(8), meminfo=None)
+        return out._getvalue()
+    return array(), codegen
+
+
+@inner_fused
 def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     """(sum R_t, grad gamma' (3), min dist^2 / h^2) over the triangles F[ids[:n_ids]], without the
     solid indicator: a point on a triangle's plane (to rounding) takes the side ``side``, so the
@@ -822,9 +894,12 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     g1 = 0.0
     g2 = 0.0
     best = np.inf
-    # triangles wholly inside the ball (an even kernel): their solid angles' arguments multiplied
-    # as complex numbers, one atan2 per 7 (octant estimates, each within pi/8, then unwrap exactly)
+    # triangles wholly inside the ball (an even kernel) are gathered into batches for the in-ball split
     even = _EVEN[kid] != 0
+    buf = _batch_buffer()
+    nb = 0
+    n_redo = 0
+    q_redo = 0
     tau2 = surface_tol(x0, x1, x2, h) ** 2
     PR = 1.0
     PI = 0.0
@@ -836,29 +911,44 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     # (0.966 of the time of the bunny's exact sums at h = 1 edge, over the box test's candidates)
     i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, 0, V, F)
     last = n_ids - 1
-    for k in range(n_ids):
-        a0, a1, a2, b0, b1, b2, c0, c1, c2 = pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2
-        ci, cj, cl = i, j, l
-        i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, min(k + 1, last), V, F)
-        if even:
-            ok, rq, sw, N0, N1, N2, X, Y, d2 = _in_ball(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2,
-                                                       invh, kid, tau2)
-            if ok:
-                R += rq
-                g0 -= sw * N0
-                g1 -= sw * N1
-                g2 -= sw * N2
-                PR, PI = PR * X - PI * Y, PR * Y + PI * X
-                est += _octant(X, Y)
-                n_prod += 1
-                if n_prod == 7:
-                    ang += _unwrap(PR, PI, est)
-                    PR, PI, est, n_prod = 1.0, 0.0, 0.0, 0
-                if d2 < best:  # |height| <= distance: a lower bound, and the triangle is within h
-                    best = d2
-                continue
-        r, wt, n0, n1, n2, dist2 = _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2,
-                                        invh, kid, side, ci < cj, cj < cl, cl < ci)
+    k = 0
+    while True:
+        # a batch's triangles that the split cannot take first, then the list, then the last batch
+        if q_redo < n_redo:
+            ci, cj, cl, a0, a1, a2, b0, b1, b2, c0, c1, c2 = _triangle_corners(
+                ids, np.int64(buf[_B_REDO * BATCH + q_redo]), V, F)
+            q_redo += 1
+            batch = False
+        elif k < n_ids:
+            a0, a1, a2, b0, b1, b2, c0, c1, c2 = pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2
+            ci, cj, cl = i, j, l
+            i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, min(k + 1, last), V, F)
+            k += 1
+            batch = even
+        elif nb > 0:
+            R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo = _add_batch(
+                buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
+            nb = 0
+            q_redo = 0
+            continue
+        else:
+            break
+        u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
+        if batch and (u00 * u00 + u01 * u01 + u02 * u02 < 1.0 and u10 * u10 + u11 * u11 + u12 * u12 < 1.0
+                      and u20 * u20 + u21 * u21 + u22 * u22 < 1.0):
+            for r, v in enumerate((u00, u01, u02, u10, u11, u12, u20, u21, u22, (b0 - a0) * invh, (b1 - a1) * invh,
+                                   (b2 - a2) * invh, (c0 - a0) * invh, (c1 - a1) * invh, (c2 - a2) * invh,
+                                   float(k - 1))):
+                buf[r * BATCH + nb] = v
+            nb += 1
+            if nb == BATCH:
+                R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo = _add_batch(
+                    buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
+                nb = 0
+                q_redo = 0
+            continue
+        r, wt, n0, n1, n2, dist2 = _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side,
+                                            ci < cj, cj < cl, cl < ci)
         R += r
         g0 -= wt * n0
         g1 -= wt * n1
