@@ -39,6 +39,9 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   R_t = ∫_t g(r^2) (y - x)·n dA - F(1) Omega_t, a degree-6 polynomial (12-point rule) plus the
   Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball_batch`, over a
   batch of such triangles in one loop that LLVM vectorises);
+- every other candidate's frame (normal, edge directions, the foot's place against each edge, the
+  distance) is formed in batches too (:func:`_frame_batch`, one vector loop), and only the triangles
+  within h go on through :func:`_core`;
 - atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
 - the per-triangle pieces are always inlined (``jit.inlined_fused``), so that a triangle is one body;
 - multiplies and adds may fuse (``jit.CONTRACT``).
@@ -74,7 +77,7 @@ from numba.np.arrayobj import populate_array
 
 from sphprep.errors import SphprepError
 
-from .jit import inlined_fused, inner_fused
+from .jit import inlined_fused, inlined_fused_unchecked, inner_fused
 
 __all__ = ["KERNEL_IDS", "kernel_id", "triangle_sum9", "solid_fraction9"]
 
@@ -231,11 +234,16 @@ QUADRATURE = np.array([
     (_QB, _QC, _QW3), (_QC, _QB, _QW3), (_QB, _QD, _QW3), (_QD, _QB, _QW3), (_QC, _QD, _QW3), (_QD, _QC, _QW3)])
 
 #: poly6's triangles wholly inside the ball go through a batch of BATCH at a time (:func:`_in_ball_batch`),
-#: held in one stack buffer of _B_ROWS rows of BATCH doubles: the corners relative to x (rows _B_U..+8),
+#: in one stack buffer of _B_ROWS rows of BATCH doubles (rows a constant BATCH apart: LLVM vectorises loops
+#: over them only when it can tell their loads and stores apart): the corners relative to x (rows _B_U..+8),
 #: the edges b - a and c - a (_B_E..+5), the triangle's place in the candidate list (_B_K), the
 #: outputs, and the places of the triangles the split cannot take (_B_REDO)
-BATCH = 32
-_B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO, _B_ROWS = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24, 25
+BATCH = 16
+_B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24
+#: every other candidate goes through a batch of BATCH too (:func:`_frame_batch`), in the rows after
+#: those: its corners relative to x, its place in the list, the tie-break flags, then its frame
+#: (normal, uu, d, umin2, per edge t0, t1, |height|, l, then dist^2)
+_T_U, _T_K, _T_LT, _T_N, _T_UU, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _B_ROWS = 25, 34, 35, 38, 41, 44, 45, 46, 58, 59
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
 #: below about 1e-13 (|num, den| against the operands' size, see _in_ball_batch); near an edge it is not
@@ -478,7 +486,7 @@ def _poly(kid, tab, p, r):
 # ---------------------------------------------------------------------------------------
 # one triangle
 # ---------------------------------------------------------------------------------------
-@inner_fused
+@inlined_fused
 def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2):
     """(t0, t1, |height|, signed in-plane distance of the foot from the edge line) of edge i -> j
     (unit direction ta), from the point's perpendicular offset taken at the nearer corner."""
@@ -501,13 +509,35 @@ def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2)
     return t0, t1, adv, ell
 
 
-@inner_fused
-def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
-          s00, s01, s02, s10, s11, s12, s20, s21, s22, lt01, lt12, lt20, kid, side):
-    """(R_t, ∫_t W dA in units of h, dist^2) of one triangle from its corners u relative to the point
-    (units of h), unit normal n and unit edge directions s_i (a_i -> a_{i+1}); zeros and
-    dist^2 >= 1 for a triangle farther than h.  ``ltij``: corner i precedes corner j in the global
-    vertex order (used only to break exact distance ties)."""
+@inlined_fused_unchecked
+def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
+    """What every candidate triangle needs, from its corners u relative to the point (units of h):
+    (n0, n1, n2, uu0, uu1, uu2, d, umin2, then t0, t1, |height|, l of each edge, dist^2): the unit
+    normal, the corners' squared distances, the signed height from the nearest corner and its uu,
+    per edge i -> i+1 the foot's position along it and signed in-plane distance from its line
+    (:func:`_edge`), and the squared distance to the triangle. No exit and no division check, so
+    that :func:`_frame_batch`'s loop vectorises; a degenerate triangle gives NaN, which callers skip.
+    ``ltij``: corner i precedes corner j in the global vertex order (used only to break exact ties)."""
+    e00 = u10 - u00
+    e01 = u11 - u01
+    e02 = u12 - u02
+    e10 = u20 - u10
+    e11 = u21 - u11
+    e12 = u22 - u12
+    e20 = u00 - u20
+    e21 = u01 - u21
+    e22 = u02 - u22
+    # normal (b - a) x (c - a) = e0 x (-e2)
+    n0 = e01 * (-e22) - e02 * (-e21)
+    n1 = e02 * (-e20) - e00 * (-e22)
+    n2 = e00 * (-e21) - e01 * (-e20)
+    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    n0 *= inv
+    n1 *= inv
+    n2 *= inv
+    i0 = 1.0 / math.sqrt(e00 * e00 + e01 * e01 + e02 * e02)
+    i1 = 1.0 / math.sqrt(e10 * e10 + e11 * e11 + e12 * e12)
+    i2 = 1.0 / math.sqrt(e20 * e20 + e21 * e21 + e22 * e22)
     uu0 = u00 * u00 + u01 * u01 + u02 * u02
     uu1 = u10 * u10 + u11 * u11 + u12 * u12
     uu2 = u20 * u20 + u21 * u21 + u22 * u22
@@ -520,26 +550,27 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
     else:
         d = -(u20 * n0 + u21 * n1 + u22 * n2)
         umin2 = uu2
-    ad = abs(d)
-    if ad >= 1.0:
-        return 0.0, 0.0, d * d
-    # per edge: t0, t1, |height| and signed in-plane distance from the nearer corner
-    t0_0, t1_0, ad_0, el_0 = _edge(u00, u01, u02, u10, u11, u12, s00, s01, s02, uu0, uu1, lt01, n0, n1, n2)
-    t0_1, t1_1, ad_1, el_1 = _edge(u10, u11, u12, u20, u21, u22, s10, s11, s12, uu1, uu2, lt12, n0, n1, n2)
-    t0_2, t1_2, ad_2, el_2 = _edge(u20, u21, u22, u00, u01, u02, s20, s21, s22, uu2, uu0, lt20, n0, n1, n2)
-    # distance to the triangle
+    t0_0, t1_0, ad_0, el_0 = _edge(u00, u01, u02, u10, u11, u12, e00 * i0, e01 * i0, e02 * i0, uu0, uu1, lt01,
+                                   n0, n1, n2)
+    t0_1, t1_1, ad_1, el_1 = _edge(u10, u11, u12, u20, u21, u22, e10 * i1, e11 * i1, e12 * i1, uu1, uu2, lt12,
+                                   n0, n1, n2)
+    t0_2, t1_2, ad_2, el_2 = _edge(u20, u21, u22, u00, u01, u02, e20 * i2, e21 * i2, e22 * i2, uu2, uu0, lt20,
+                                   n0, n1, n2)
+    # distance to the triangle: to its plane when the foot lies inside, else to the nearest edge
+    dist2 = min(_seg2(ad_0, el_0, t0_0, t1_0), _seg2(ad_1, el_1, t0_1, t1_1), _seg2(ad_2, el_2, t0_2, t1_2))
     if el_0 >= 0.0 and el_1 >= 0.0 and el_2 >= 0.0:
         dist2 = d * d
-    else:
-        dist2 = _seg2(ad_0, el_0, t0_0, t1_0)
-        s = _seg2(ad_1, el_1, t0_1, t1_1)
-        if s < dist2:
-            dist2 = s
-        s = _seg2(ad_2, el_2, t0_2, t1_2)
-        if s < dist2:
-            dist2 = s
-    if dist2 >= 1.0:
-        return 0.0, 0.0, dist2
+    return (n0, n1, n2, uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
+            el_2, dist2)
+
+
+@inlined_fused
+def _core(uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2, el_2, kid,
+          side):
+    """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`."""
+    ad = abs(d)
+    if ad >= 1.0:  # the plane beyond h (a distance within h by rounding only)
+        return 0.0, 0.0
     # side of the plane: ``side`` within rounding of it
     sgn = 1.0 if d > 0.0 else -1.0
     if ad < 1e-12:  # within the rounding of d itself (a few eps |u_k|): the caller's side
@@ -642,15 +673,7 @@ def _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
                 ndG_1 = -d * _poly(kid, _GR, np.int64(1), ad) - sgn * _GRI[kid, 1]
                 R += (ndG_1 - ndG_pt) * (O0 - O1)
                 Wt += (_poly(kid, _GW, np.int64(1), ad) - GW_pt) * (O0 - O1)
-    return R, Wt, dist2
-
-
-@inner_fused
-def _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
-    """All three corners beyond one face of the cube [-1, 1]^3 (then the triangle misses the ball)."""
-    return ((u00 >= 1.0 and u10 >= 1.0 and u20 >= 1.0) or (u00 <= -1.0 and u10 <= -1.0 and u20 <= -1.0)
-            or (u01 >= 1.0 and u11 >= 1.0 and u21 >= 1.0) or (u01 <= -1.0 and u11 <= -1.0 and u21 <= -1.0)
-            or (u02 >= 1.0 and u12 >= 1.0 and u22 >= 1.0) or (u02 <= -1.0 and u12 <= -1.0 and u22 <= -1.0))
+    return R, Wt
 
 
 @inner_fused
@@ -670,31 +693,12 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
 @inlined_fused
 def _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side, lt01, lt12, lt20):
     """:func:`_tri` from the corners relative to x, in units of h."""
-    if _outside_cube(u00, u01, u02, u10, u11, u12, u20, u21, u22):
-        return 0.0, 0.0, 0.0, 0.0, 0.0, 2.0
-    e00 = u10 - u00
-    e01 = u11 - u01
-    e02 = u12 - u02
-    e10 = u20 - u10
-    e11 = u21 - u11
-    e12 = u22 - u12
-    e20 = u00 - u20
-    e21 = u01 - u21
-    e22 = u02 - u22
-    # normal (b - a) x (c - a) = e0 x (-e2)
-    n0 = e01 * (-e22) - e02 * (-e21)
-    n1 = e02 * (-e20) - e00 * (-e22)
-    n2 = e00 * (-e21) - e01 * (-e20)
-    inv = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-    n0 *= inv
-    n1 *= inv
-    n2 *= inv
-    i0 = 1.0 / math.sqrt(e00 * e00 + e01 * e01 + e02 * e02)
-    i1 = 1.0 / math.sqrt(e10 * e10 + e11 * e11 + e12 * e12)
-    i2 = 1.0 / math.sqrt(e20 * e20 + e21 * e21 + e22 * e22)
-    R, Wt, dist2 = _core(u00, u01, u02, u10, u11, u12, u20, u21, u22, n0, n1, n2,
-                         e00 * i0, e01 * i0, e02 * i0, e10 * i1, e11 * i1, e12 * i1, e20 * i2, e21 * i2, e22 * i2,
-                         lt01, lt12, lt20, kid, side)
+    (n0, n1, n2, uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2, el_2,
+     dist2) = _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20)
+    if not dist2 < 1.0:  # beyond h, or degenerate (NaN)
+        return 0.0, 0.0, 0.0, 0.0, 0.0, dist2
+    R, Wt = _core(uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2, el_2,
+                  kid, side)
     return R, Wt, n0, n1, n2, dist2
 
 
@@ -794,7 +798,7 @@ def _in_ball_batch(buf, n, kid, tau2):
         buf[_B_Y * BATCH + q] = Y
 
 
-@inner_fused
+@inlined_fused
 def _seg2(adv, ell, t0, t1):
     ts = 0.0
     if t0 > 0.0:
@@ -823,6 +827,44 @@ def _triangle_corners(ids, k, V, F):
     j = np.uint64(F[t, 1])
     l = np.uint64(F[t, 2])
     return i, j, l, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1], V[j, 2], V[l, 0], V[l, 1], V[l, 2]
+
+
+@inner_fused
+def _frame_batch(buf):
+    """:func:`_frame` of the BATCH triangles in the batch rows of ``buf``, into their frame rows. Always
+    all BATCH lanes (the caller fills the unused ones with a triangle beyond h): a constant trip count,
+    which every vector width divides, so that every triangle is framed by the same vector code and
+    none by a scalar remainder loop (the two triangles of an edge must round alike for their large
+    terms to cancel)."""
+    for q in range(BATCH):
+        (n0, n1, n2, uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
+         el_2, dist2) = _frame(
+            buf[_T_U * BATCH + q], buf[(_T_U + 1) * BATCH + q], buf[(_T_U + 2) * BATCH + q],
+            buf[(_T_U + 3) * BATCH + q], buf[(_T_U + 4) * BATCH + q], buf[(_T_U + 5) * BATCH + q],
+            buf[(_T_U + 6) * BATCH + q], buf[(_T_U + 7) * BATCH + q], buf[(_T_U + 8) * BATCH + q],
+            buf[_T_LT * BATCH + q] != 0.0, buf[(_T_LT + 1) * BATCH + q] != 0.0, buf[(_T_LT + 2) * BATCH + q] != 0.0)
+        # one store per row (a loop over the tuple would index it through a switch, which stops LLVM)
+        buf[_T_N * BATCH + q] = n0
+        buf[(_T_N + 1) * BATCH + q] = n1
+        buf[(_T_N + 2) * BATCH + q] = n2
+        buf[_T_UU * BATCH + q] = uu0
+        buf[(_T_UU + 1) * BATCH + q] = uu1
+        buf[(_T_UU + 2) * BATCH + q] = uu2
+        buf[_T_D * BATCH + q] = d
+        buf[_T_UMIN2 * BATCH + q] = umin2
+        buf[_T_EDGE * BATCH + q] = t0_0
+        buf[(_T_EDGE + 1) * BATCH + q] = t1_0
+        buf[(_T_EDGE + 2) * BATCH + q] = ad_0
+        buf[(_T_EDGE + 3) * BATCH + q] = el_0
+        buf[(_T_EDGE + 4) * BATCH + q] = t0_1
+        buf[(_T_EDGE + 5) * BATCH + q] = t1_1
+        buf[(_T_EDGE + 6) * BATCH + q] = ad_1
+        buf[(_T_EDGE + 7) * BATCH + q] = el_1
+        buf[(_T_EDGE + 8) * BATCH + q] = t0_2
+        buf[(_T_EDGE + 9) * BATCH + q] = t1_2
+        buf[(_T_EDGE + 10) * BATCH + q] = ad_2
+        buf[(_T_EDGE + 11) * BATCH + q] = el_2
+        buf[_T_D2 * BATCH + q] = dist2
 
 
 @inner_fused
@@ -894,10 +936,13 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     g1 = 0.0
     g2 = 0.0
     best = np.inf
-    # triangles wholly inside the ball (an even kernel) are gathered into batches for the in-ball split
+    # the candidates wholly inside the ball (an even kernel) go to the in-ball split in batches
+    # (_add_batch); the others, and the split's rejects, are framed in batches (_frame_batch), then
+    # those within h go through _core
     even = _EVEN[kid] != 0
     buf = _batch_buffer()
     nb = 0
+    ni = 0
     n_redo = 0
     q_redo = 0
     tau2 = surface_tol(x0, x1, x2, h) ** 2
@@ -913,48 +958,71 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     last = n_ids - 1
     k = 0
     while True:
-        # a batch's triangles that the split cannot take first, then the list, then the last batch
+        if nb == BATCH or (nb > 0 and q_redo >= n_redo and k >= n_ids and ni == 0):
+            for q in range(nb, BATCH):  # unused lanes: a triangle beyond h
+                for r, v in enumerate((4.0, 0.0, 0.0, 5.0, 0.0, 0.0, 4.0, 1.0, 0.0)):
+                    buf[(_T_U + r) * BATCH + q] = v
+            _frame_batch(buf)
+            for q in range(nb):
+                dist2 = buf[_T_D2 * BATCH + q]
+                if not dist2 < 1.0:  # beyond h, or degenerate (NaN: never taken as the best)
+                    if dist2 < best:
+                        best = dist2
+                    continue
+                e = _T_EDGE * BATCH + q
+                r, wt = _core(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q],
+                              buf[_T_D * BATCH + q], buf[_T_UMIN2 * BATCH + q], buf[e], buf[e + BATCH],
+                              buf[e + 2 * BATCH], buf[e + 3 * BATCH], buf[e + 4 * BATCH], buf[e + 5 * BATCH],
+                              buf[e + 6 * BATCH], buf[e + 7 * BATCH], buf[e + 8 * BATCH], buf[e + 9 * BATCH],
+                              buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side)
+                R += r
+                g0 -= wt * buf[_T_N * BATCH + q]
+                g1 -= wt * buf[(_T_N + 1) * BATCH + q]
+                g2 -= wt * buf[(_T_N + 2) * BATCH + q]
+                if dist2 < best:
+                    best = dist2
+            nb = 0
+            continue
+        # the in-ball batch's rejects first, then the list, then the last in-ball batch
         if q_redo < n_redo:
-            ci, cj, cl, a0, a1, a2, b0, b1, b2, c0, c1, c2 = _triangle_corners(
-                ids, np.int64(buf[_B_REDO * BATCH + q_redo]), V, F)
+            t = np.int64(buf[_B_REDO * BATCH + q_redo])
+            ci, cj, cl, a0, a1, a2, b0, b1, b2, c0, c1, c2 = _triangle_corners(ids, t, V, F)
             q_redo += 1
-            batch = False
+            ball = False
         elif k < n_ids:
             a0, a1, a2, b0, b1, b2, c0, c1, c2 = pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2
             ci, cj, cl = i, j, l
             i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, min(k + 1, last), V, F)
+            t = k
             k += 1
-            batch = even
-        elif nb > 0:
+            ball = even
+        elif ni > 0:
             R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo = _add_batch(
-                buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
-            nb = 0
+                buf, ni, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
+            ni = 0
             q_redo = 0
             continue
         else:
             break
         u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
-        if batch and (u00 * u00 + u01 * u01 + u02 * u02 < 1.0 and u10 * u10 + u11 * u11 + u12 * u12 < 1.0
-                      and u20 * u20 + u21 * u21 + u22 * u22 < 1.0):
+        if ball and (u00 * u00 + u01 * u01 + u02 * u02 < 1.0 and u10 * u10 + u11 * u11 + u12 * u12 < 1.0
+                     and u20 * u20 + u21 * u21 + u22 * u22 < 1.0):
+            # edges from the world coordinates (exact to the corners' own rounding)
             for r, v in enumerate((u00, u01, u02, u10, u11, u12, u20, u21, u22, (b0 - a0) * invh, (b1 - a1) * invh,
                                    (b2 - a2) * invh, (c0 - a0) * invh, (c1 - a1) * invh, (c2 - a2) * invh,
-                                   float(k - 1))):
-                buf[r * BATCH + nb] = v
-            nb += 1
-            if nb == BATCH:
+                                   float(t))):
+                buf[(_B_U + r) * BATCH + ni] = v
+            ni += 1
+            if ni == BATCH:
                 R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo = _add_batch(
-                    buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
-                nb = 0
+                    buf, ni, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
+                ni = 0
                 q_redo = 0
             continue
-        r, wt, n0, n1, n2, dist2 = _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side,
-                                            ci < cj, cj < cl, cl < ci)
-        R += r
-        g0 -= wt * n0
-        g1 -= wt * n1
-        g2 -= wt * n2
-        if dist2 < best:
-            best = dist2
+        for r, v in enumerate((u00, u01, u02, u10, u11, u12, u20, u21, u22, float(t), 1.0 if ci < cj else 0.0,
+                               1.0 if cj < cl else 0.0, 1.0 if cl < ci else 0.0)):
+            buf[(_T_U + r) * BATCH + nb] = v
+        nb += 1
     if n_prod > 0:
         ang += _unwrap(PR, PI, est)
     R -= 2.0 * _F1[kid] * ang

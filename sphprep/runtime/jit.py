@@ -31,6 +31,12 @@ CONTRACT = {"contract"}
 inner_fused = numba.njit(**_INNER, fastmath=CONTRACT)
 inlined_fused = numba.njit(**_INNER, forceinline=True, fastmath=CONTRACT)
 
+#: the same without numba's division checks (x / 0 is inf or NaN, as in numpy, not an exception):
+#: each check is an exit from the loop it sits in, and LLVM vectorises no loop with exits. For the
+#: exact path's per-triangle frame, which its batch loop vectorises; a degenerate triangle's NaN is
+#: skipped by the callers
+inlined_fused_unchecked = numba.njit(**_INNER, forceinline=True, fastmath=CONTRACT, error_model="numpy")
+
 
 def _sources_digest() -> str:
     digest = hashlib.sha256()
