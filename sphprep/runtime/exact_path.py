@@ -242,8 +242,9 @@ BATCH = 16
 _B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24
 #: every other candidate goes through a batch of BATCH too (:func:`_frame_batch`), in the rows after
 #: those: its corners relative to x, its place in the list, the tie-break flags, then its frame
-#: (normal, uu, d, umin2, per edge t0, t1, |height|, l, then dist^2)
-_T_U, _T_K, _T_LT, _T_N, _T_UU, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _B_ROWS = 25, 34, 35, 38, 41, 44, 45, 46, 58, 59
+#: (normal, uu, r, d, umin2, per edge t0, t1, |height|, l, then dist^2)
+_T_U, _T_K, _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _B_ROWS = (
+    25, 34, 35, 38, 41, 44, 47, 48, 49, 61, 62)
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
 #: below about 1e-13 (|num, den| against the operands' size, see _in_ball_batch); near an edge it is not
@@ -512,8 +513,8 @@ def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2)
 @inlined_fused_unchecked
 def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
     """What every candidate triangle needs, from its corners u relative to the point (units of h):
-    (n0, n1, n2, uu0, uu1, uu2, d, umin2, then t0, t1, |height|, l of each edge, dist^2): the unit
-    normal, the corners' squared distances, the signed height from the nearest corner and its uu,
+    (n0, n1, n2, uu0, uu1, uu2, r0, r1, r2, d, umin2, then t0, t1, |height|, l of each edge, dist^2):
+    the unit normal, the corners' squared distances and distances, the signed height from the nearest corner and its uu,
     per edge i -> i+1 the foot's position along it and signed in-plane distance from its line
     (:func:`_edge`), and the squared distance to the triangle. No exit and no division check, so
     that :func:`_frame_batch`'s loop vectorises; a degenerate triangle gives NaN, which callers skip.
@@ -541,6 +542,9 @@ def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
     uu0 = u00 * u00 + u01 * u01 + u02 * u02
     uu1 = u10 * u10 + u11 * u11 + u12 * u12
     uu2 = u20 * u20 + u21 * u21 + u22 * u22
+    r0 = math.sqrt(uu0)
+    r1 = math.sqrt(uu1)
+    r2 = math.sqrt(uu2)
     if uu0 <= uu1 and uu0 <= uu2:
         d = -(u00 * n0 + u01 * n1 + u02 * n2)
         umin2 = uu0
@@ -560,13 +564,13 @@ def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
     dist2 = min(_seg2(ad_0, el_0, t0_0, t1_0), _seg2(ad_1, el_1, t0_1, t1_1), _seg2(ad_2, el_2, t0_2, t1_2))
     if el_0 >= 0.0 and el_1 >= 0.0 and el_2 >= 0.0:
         dist2 = d * d
-    return (n0, n1, n2, uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
-            el_2, dist2)
+    return (n0, n1, n2, uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2,
+            t1_2, ad_2, el_2, dist2)
 
 
 @inlined_fused
-def _core(uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2, el_2, kid,
-          side):
+def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
+          el_2, kid, side):
     """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`."""
     ad = abs(d)
     if ad >= 1.0:  # the plane beyond h (a distance within h by rounding only)
@@ -580,9 +584,6 @@ def _core(uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_
     nb = _NB[kid]
     odd = _ODD[kid] != 0
     umax2 = max(uu0, uu1, uu2)
-    r0 = math.sqrt(uu0)
-    r1 = math.sqrt(uu1)
-    r2 = math.sqrt(uu2)
     pt = 0
     if nb == 2 and ad >= 0.5:
         pt = 1
@@ -693,12 +694,12 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
 @inlined_fused
 def _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side, lt01, lt12, lt20):
     """:func:`_tri` from the corners relative to x, in units of h."""
-    (n0, n1, n2, uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2, el_2,
-     dist2) = _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20)
+    (n0, n1, n2, uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
+     ad_2, el_2, dist2) = _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20)
     if not dist2 < 1.0:  # beyond h, or degenerate (NaN)
         return 0.0, 0.0, 0.0, 0.0, 0.0, dist2
-    R, Wt = _core(uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2, el_2,
-                  kid, side)
+    R, Wt = _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
+                  ad_2, el_2, kid, side)
     return R, Wt, n0, n1, n2, dist2
 
 
@@ -837,8 +838,8 @@ def _frame_batch(buf):
     none by a scalar remainder loop (the two triangles of an edge must round alike for their large
     terms to cancel)."""
     for q in range(BATCH):
-        (n0, n1, n2, uu0, uu1, uu2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
-         el_2, dist2) = _frame(
+        (n0, n1, n2, uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2,
+         t1_2, ad_2, el_2, dist2) = _frame(
             buf[_T_U * BATCH + q], buf[(_T_U + 1) * BATCH + q], buf[(_T_U + 2) * BATCH + q],
             buf[(_T_U + 3) * BATCH + q], buf[(_T_U + 4) * BATCH + q], buf[(_T_U + 5) * BATCH + q],
             buf[(_T_U + 6) * BATCH + q], buf[(_T_U + 7) * BATCH + q], buf[(_T_U + 8) * BATCH + q],
@@ -850,6 +851,9 @@ def _frame_batch(buf):
         buf[_T_UU * BATCH + q] = uu0
         buf[(_T_UU + 1) * BATCH + q] = uu1
         buf[(_T_UU + 2) * BATCH + q] = uu2
+        buf[_T_R * BATCH + q] = r0
+        buf[(_T_R + 1) * BATCH + q] = r1
+        buf[(_T_R + 2) * BATCH + q] = r2
         buf[_T_D * BATCH + q] = d
         buf[_T_UMIN2 * BATCH + q] = umin2
         buf[_T_EDGE * BATCH + q] = t0_0
@@ -971,6 +975,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                     continue
                 e = _T_EDGE * BATCH + q
                 r, wt = _core(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q],
+                              buf[_T_R * BATCH + q], buf[(_T_R + 1) * BATCH + q], buf[(_T_R + 2) * BATCH + q],
                               buf[_T_D * BATCH + q], buf[_T_UMIN2 * BATCH + q], buf[e], buf[e + BATCH],
                               buf[e + 2 * BATCH], buf[e + 3 * BATCH], buf[e + 4 * BATCH], buf[e + 5 * BATCH],
                               buf[e + 6 * BATCH], buf[e + 7 * BATCH], buf[e + 8 * BATCH], buf[e + 9 * BATCH],
