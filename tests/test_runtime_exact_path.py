@@ -221,6 +221,34 @@ def test_far_triangles_give_exactly_zero(kernel):
             assert out[0] == 0.0
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_degenerate_triangles_add_nothing(kernel):
+    """A zero-area triangle (a repeated corner, or three corners on a line) within h adds exactly
+    nothing, also amid a batch of real ones: the exact sum's frame has no division checks, so such a
+    triangle's frame is NaN, which must be skipped and never taken as the nearest distance."""
+    kid = ep.kernel_id(kernel)
+    V, F = meshgen.icosphere(2, 1.0)
+    h = 0.6
+    k = len(V)
+    V2 = np.vstack([V, [[0.9, 0.1, 0.2], [1.1, 0.1, 0.2], [1.3, 0.1, 0.2]]])  # three points on a line
+    bad = np.array([[k, k + 1, k + 2], [0, 0, 1], [5, 5, 5]], np.int64)
+    rng = np.random.default_rng(23)
+    P = rng.normal(size=(40, 3))
+    P = P / np.linalg.norm(P, axis=1)[:, None] * rng.uniform(0.8, 1.2, (40, 1))
+    P[:3] = [[1.0, 0.1, 0.2], [1.05, 0.12, 0.21], [1.2, 0.09, 0.18]]  # on and beside the collinear one
+    ins = inside_flags(P, V, F)
+    for x, inside in zip(P, ins):
+        ids = np.arange(len(F), dtype=np.int64)
+        want = et.solid_fraction(x, ids, len(ids), V, F, h, kid, bool(inside))
+        F2 = np.vstack([bad, F, bad])  # degenerate ones first, last, and many real ones between
+        ids2 = np.arange(len(F2), dtype=np.int64)
+        got = et.solid_fraction(x, ids2, len(ids2), V2, F2, h, kid, bool(inside))
+        assert np.isfinite(got).all()
+        assert abs(got[0] - want[0]) < 1e-14 and np.abs(np.array(got[1:]) - want[1:]).max() < 1e-12
+        for t in bad:
+            assert et.triangle_term(x, V2[t[0]], V2[t[1]], V2[t[2]], h, kid, 1.0) == (0.0, 0.0, 0.0, 0.0)
+
+
 def test_solid_fraction_subset_and_api():
     """solid_fraction over a candidate superset = the batch result; kernel ids; radial tables."""
     V, F = meshgen.icosphere(2, 1.0)
