@@ -955,11 +955,6 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     est = 0.0
     n_prod = 0
     ang = 0.0
-    # the next triangle's corners are loaded one iteration ahead: a triangle's body is longer than the
-    # reorder window, so its dependent loads (ids -> F -> V) would otherwise wait for the last one's end
-    # (0.966 of the time of the bunny's exact sums at h = 1 edge, over the box test's candidates)
-    i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, 0, V, F)
-    last = n_ids - 1
     k = 0
     while True:
         if nb == BATCH or (nb > 0 and q_redo >= n_redo and k >= n_ids and ni == 0):
@@ -995,9 +990,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
             q_redo += 1
             ball = False
         elif k < n_ids:
-            a0, a1, a2, b0, b1, b2, c0, c1, c2 = pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2
-            ci, cj, cl = i, j, l
-            i, j, l, pa0, pa1, pa2, pb0, pb1, pb2, pc0, pc1, pc2 = _triangle_corners(ids, min(k + 1, last), V, F)
+            ci, cj, cl, a0, a1, a2, b0, b1, b2, c0, c1, c2 = _triangle_corners(ids, k, V, F)
             t = k
             k += 1
             ball = even
