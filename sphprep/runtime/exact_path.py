@@ -241,10 +241,9 @@ QUADRATURE = np.array([
 BATCH = 16
 _B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24
 #: every other candidate goes through a batch of BATCH too (:func:`_frame_batch`), in the rows after
-#: those: its corners relative to x, its place in the list, the tie-break flags, then its frame
-#: (normal, uu, r, d, umin2, per edge t0, t1, |height|, l, then dist^2)
-_T_U, _T_K, _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _B_ROWS = (
-    25, 34, 35, 38, 41, 44, 47, 48, 49, 61, 62)
+#: those: its corners relative to x, the tie-break flags, then its frame (normal, uu, r, d, umin2, per
+#: edge t0, t1, |height|, l, then dist^2)
+_T_U, _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _B_ROWS = 25, 34, 37, 40, 43, 46, 47, 48, 60, 61
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
 #: below about 1e-13 (|num, den| against the operands' size, see _in_ball_batch); near an edge it is not
@@ -686,14 +685,9 @@ def _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh):
 
 @inlined_fused
 def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
-    """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) from raw coordinates (frame on the fly)."""
+    """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) of one triangle from raw coordinates:
+    :func:`_frame` then :func:`_core`, as triangle_sum9 does over its batches (for numpy callers)."""
     u00, u01, u02, u10, u11, u12, u20, u21, u22 = _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh)
-    return _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side, lt01, lt12, lt20)
-
-
-@inlined_fused
-def _tri_rel(u00, u01, u02, u10, u11, u12, u20, u21, u22, kid, side, lt01, lt12, lt20):
-    """:func:`_tri` from the corners relative to x, in units of h."""
     (n0, n1, n2, uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
      ad_2, el_2, dist2) = _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20)
     if not dist2 < 1.0:  # beyond h, or degenerate (NaN)
@@ -875,8 +869,8 @@ def _frame_batch(buf):
 def _add_batch(buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best):
     """The batch's ``nb`` in-ball triangles (:func:`_in_ball_batch`) added to triangle_sum9's running
     sums; the places (in the candidate list) of those the split cannot take go to row _B_REDO, for
-    triangle_sum9's own call of :func:`_tri_rel` (one copy of it: both triangles of an edge must
-    round alike for their large terms to cancel). Returns the sums and the number of those."""
+    triangle_sum9 to frame with the rest (one copy of the sub-triangle code: both triangles of an
+    edge must round alike for their large terms to cancel). Returns the sums and the number of those."""
     _in_ball_batch(buf, nb, kid, tau2)
     n_redo = 0
     for q in range(nb):
@@ -964,9 +958,9 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
             _frame_batch(buf)
             for q in range(nb):
                 dist2 = buf[_T_D2 * BATCH + q]
-                if not dist2 < 1.0:  # beyond h, or degenerate (NaN: never taken as the best)
-                    if dist2 < best:
-                        best = dist2
+                if dist2 < best:  # (a degenerate triangle's NaN is never taken)
+                    best = dist2
+                if not dist2 < 1.0:  # beyond h, or degenerate
                     continue
                 e = _T_EDGE * BATCH + q
                 r, wt = _core(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q],
@@ -979,8 +973,6 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                 g0 -= wt * buf[_T_N * BATCH + q]
                 g1 -= wt * buf[(_T_N + 1) * BATCH + q]
                 g2 -= wt * buf[(_T_N + 2) * BATCH + q]
-                if dist2 < best:
-                    best = dist2
             nb = 0
             continue
         # the in-ball batch's rejects first, then the list, then the last in-ball batch
@@ -1017,7 +1009,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                 ni = 0
                 q_redo = 0
             continue
-        for r, v in enumerate((u00, u01, u02, u10, u11, u12, u20, u21, u22, float(t), 1.0 if ci < cj else 0.0,
+        for r, v in enumerate((u00, u01, u02, u10, u11, u12, u20, u21, u22, 1.0 if ci < cj else 0.0,
                                1.0 if cj < cl else 0.0, 1.0 if cl < ci else 0.0)):
             buf[(_T_U + r) * BATCH + nb] = v
         nb += 1
