@@ -40,11 +40,12 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball_batch`, over a
   batch of such triangles in one loop that LLVM vectorises);
 - every other candidate's frame (normal, edge directions, the foot's place against each edge, the
-  distance) is formed in batches too (:func:`_frame_batch`, one vector loop), and only the triangles
-  within h go on through :func:`_core`;
+  distance) is formed in batches too (:func:`_frame_batch`, one vector loop), for poly6 each edge's
+  clipped interval as well (:func:`_interval_batch`), and only the triangles within h go on through
+  :func:`_core`;
 - atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
-- the per-triangle pieces are always inlined (``jit.inlined_fused``), so that a triangle is one body;
-- multiplies and adds may fuse (``jit.CONTRACT``).
+- the per-triangle pieces are always inlined (``jit.inlined``), so that a triangle is one body;
+- no fast-math, not even fused multiply-adds: every copy of a piece rounds alike (``jit``).
 
 Kernels by integer id: 0 = poly6, 1 = cubic, 2 = wendland (DESIGN §1; h = support radius).
 
@@ -77,7 +78,7 @@ from numba.np.arrayobj import populate_array
 
 from sphprep.errors import SphprepError
 
-from .jit import inlined_fused, inlined_fused_unchecked, inner_fused
+from .jit import inlined, inlined_unchecked, inner
 
 __all__ = ["KERNEL_IDS", "kernel_id", "triangle_sum9", "solid_fraction9"]
 
@@ -233,17 +234,25 @@ QUADRATURE = np.array([
     (_QA2, _QA2, _QW2), (_QA2, 1.0 - 2.0 * _QA2, _QW2), (1.0 - 2.0 * _QA2, _QA2, _QW2),
     (_QB, _QC, _QW3), (_QC, _QB, _QW3), (_QB, _QD, _QW3), (_QD, _QB, _QW3), (_QC, _QD, _QW3), (_QD, _QC, _QW3)])
 
-#: poly6's triangles wholly inside the ball go through a batch of BATCH at a time (:func:`_in_ball_batch`),
-#: in one stack buffer of _B_ROWS rows of BATCH doubles (rows a constant BATCH apart: LLVM vectorises loops
-#: over them only when it can tell their loads and stores apart): the corners relative to x (rows _B_U..+8),
-#: the edges b - a and c - a (_B_E..+5), the triangle's place in the candidate list (_B_K), the
-#: outputs, and the places of the triangles the split cannot take (_B_REDO)
-BATCH = 16
+#: The exact sum's batches share one stack buffer (:func:`_batch_buffer`), in rows a constant length
+#: apart (LLVM vectorises loops over them only when it can tell their loads and stores apart).
+#: poly6's triangles wholly inside the ball go BALL at a time through :func:`_in_ball_batch`, in rows
+#: of BALL doubles: the corners relative to x (rows _B_U..+8), the edges b - a and c - a (_B_E..+5),
+#: the triangle's place in the candidate list (_B_K), the outputs, and the places of the triangles
+#: the split cannot take (_B_REDO). Every other candidate goes BATCH at a time through
+#: :func:`_frame_batch`, in rows of BATCH doubles after those (from row _T_U of BATCH): its corners
+#: relative to x, the tie-break flags, its frame (normal, uu, r, d, umin2, per
+#: edge t0, t1, |height|, l, then dist^2), and for a one-piece even kernel (poly6) each edge's
+#: interval (:func:`_interval_batch`: ok, X, Y, PX, PY, the octant estimate, the two moment sums).
+#: BATCH is a multiple of every vector width (8 doubles with AVX-512) and small, since a particle with a
+#: few triangles pays for a whole batch (the thin-plate case: 1.04 at 8, 1.34 at 16, bench_ab)
+BATCH = 8
+BALL = 16
 _B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24
-#: every other candidate goes through a batch of BATCH too (:func:`_frame_batch`), in the rows after
-#: those: its corners relative to x, the tie-break flags, then its frame (normal, uu, r, d, umin2, per
-#: edge t0, t1, |height|, l, then dist^2)
-_T_U, _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _B_ROWS = 25, 34, 37, 40, 43, 46, 47, 48, 60, 61
+_T_U = 25 * BALL // BATCH
+_T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _T_IV = (_T_U + k for k in (9, 12, 15, 18, 21, 22, 23, 35, 36))
+_B_ROWS = _T_IV + 24
+_NO_BATCH = np.zeros(1)
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
 #: below about 1e-13 (|num, den| against the operands' size, see _in_ball_batch); near an edge it is not
@@ -253,7 +262,7 @@ _VOS_CLEAR2 = 1e-5
 # ---------------------------------------------------------------------------------------
 # one sub-triangle's in-ball interval
 # ---------------------------------------------------------------------------------------
-@inlined_fused  # one call site
+@inlined  # one call site
 def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     """sum_m GRD[kid,p,m] Delta D'_m and sum_m GWD[kid,p,m] Delta D'_m over t in [A, B], where D'_m is
     D_m without its Psi part (for odd m, D_m = D'_m - |d|^m Psi; that part is summed per triangle).
@@ -311,8 +320,8 @@ def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     return sR, sW
 
 
-@inlined_fused
-def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
+@inlined_unchecked
+def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi, odd):
     """One sub-triangle (foot, a_i, a_j), signed by ell_s != 0, on the part of its edge inside the
     ball of radius b (b2 = b^2) of kernel piece p.
 
@@ -344,7 +353,7 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     if c2 >= b2:
         ok = False
     elif not (inA and inB):
-        tb = math.sqrt(b2 - c2)
+        tb = math.sqrt(abs(b2 - c2))  # > 0 here; abs lets LLVM call no libm sqrt (errno), so it vectorises
         if not inA:
             if t0 >= 0.0:
                 ok = False
@@ -376,8 +385,7 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
         if ell_s < 0.0:
             PY = -PY
             eP = -eP
-    if not ok:
-        return False, 1.0, 0.0, PX, PY, eP, 0.0, 0.0
+    # (computed, and then dropped, when the edge misses the ball: one return, which a vector loop needs)
     # Psi(t) = atan2(t l (l^2 + t^2), (r + |d|)(l^2 r + |d| t^2)); the difference in one argument
     yA = A * l * (l2 + A * A)
     xA = (rA + adv) * (l2 * rA + adv * A * A)
@@ -386,7 +394,7 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
     X = xA * xB + yA * yB
     Y = yB * xA - yA * xB
     dk1 = 0.0
-    if _ODD[kid] != 0:  # Delta asinh(t / c), without cancellation
+    if odd and ok:  # Delta asinh(t / c), without cancellation (odd = _ODD[kid] != 0: a False folds it away)
         if A >= 0.0:
             dk1 = math.log((B + rB) / (A + rA))
         elif B <= 0.0:
@@ -394,9 +402,13 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi):
         else:
             dk1 = math.log((B + rB) * (rA - A) / c2)
     sR, sW = _moments(A, B, rA, rB, c2, l, d2, dk1, kid, p)
-    if ell_s < 0.0:
-        return True, X, -Y, PX, PY, eP, adv * sR, -sW
-    return True, X, Y, PX, PY, eP, -adv * sR, sW
+    sig = -1.0 if ell_s < 0.0 else 1.0
+    Y = sig * Y
+    mR = -sig * adv * sR
+    sW = sig * sW
+    if not ok:
+        X, Y, mR, sW = 1.0, 0.0, 0.0, 0.0
+    return ok, X, Y, PX, PY, eP, mR, sW
 
 
 def _atan_decimal(x):
@@ -429,7 +441,7 @@ with localcontext() as _ctx:
     (_PI2_HI, _PI2_LO), (_PI_HI, _PI_LO) = (_double_double(m * _atan_decimal(Decimal(1))) for m in (2, 4))
 
 
-@inner_fused
+@inner
 def _atan2(y, x):
     """atan2 to 2 ulp of numpy's (4e5 random pairs and the special values, in the tests), in about
     8 ns against libm's 21 ns:
@@ -457,7 +469,7 @@ def _atan2(y, x):
     return math.copysign(a, y)
 
 
-@inner_fused
+@inlined
 def _octant(X, Y):
     """The argument of X + iY to within pi/8 (octant centre), without a division."""
     a = _PI8 if abs(Y) <= abs(X) else _3PI8
@@ -468,14 +480,14 @@ def _octant(X, Y):
     return a
 
 
-@inner_fused
+@inner
 def _unwrap(PR, PI, est):
     """The sum of the arguments of the factors of PR + i PI, given their octant estimates' sum."""
     g = _atan2(PI + 0.0, PR)
     return g + _TWO_PI * math.floor((est - g) * _INV_TWO_PI + 0.5)  # est - g: 2 pi k to within 7 pi / 8
 
 
-@inlined_fused
+@inlined
 def _poly(kid, tab, p, r):
     out = 0.0
     for m in range(tab.shape[2] - 1, -1, -1):
@@ -486,7 +498,7 @@ def _poly(kid, tab, p, r):
 # ---------------------------------------------------------------------------------------
 # one triangle
 # ---------------------------------------------------------------------------------------
-@inlined_fused
+@inlined
 def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2):
     """(t0, t1, |height|, signed in-plane distance of the foot from the edge line) of edge i -> j
     (unit direction ta), from the point's perpendicular offset taken at the nearer corner."""
@@ -509,7 +521,7 @@ def _edge(ui0, ui1, ui2, uj0, uj1, uj2, ta0, ta1, ta2, uui, uuj, lt, n0, n1, n2)
     return t0, t1, adv, ell
 
 
-@inlined_fused_unchecked
+@inlined_unchecked
 def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
     """What every candidate triangle needs, from its corners u relative to the point (units of h):
     (n0, n1, n2, uu0, uu1, uu2, r0, r1, r2, d, umin2, then t0, t1, |height|, l of each edge, dist^2):
@@ -567,10 +579,11 @@ def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
             t1_2, ad_2, el_2, dist2)
 
 
-@inlined_fused
+@inlined
 def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
-          el_2, kid, side):
-    """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`."""
+          el_2, kid, side, buf, q):
+    """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`; with q >= 0 its
+    edges' intervals are read from lane q of ``buf`` (:func:`_interval_batch`), else computed here."""
     ad = abs(d)
     if ad >= 1.0:  # the plane beyond h (a distance within h by rounding only)
         return 0.0, 0.0
@@ -626,8 +639,13 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
             el = els[e]
             if el == 0.0:
                 continue
-            ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e],
-                                                     rs[e + 1], bb2, bb, kid, p, need_phi)
+            if q >= 0:
+                o = (_T_IV + 8 * e) * BATCH + q
+                ok, X, Y, PX, PY = buf[o] != 0.0, buf[o + BATCH], buf[o + 2 * BATCH], buf[o + 3 * BATCH], buf[o + 4 * BATCH]
+                eo, rr, ww = buf[o + 5 * BATCH], buf[o + 6 * BATCH], buf[o + 7 * BATCH]
+            else:
+                ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e],
+                                                         rs[e + 1], bb2, bb, kid, p, need_phi, odd)
             if need_phi:
                 QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
                 eQ += eo
@@ -676,14 +694,14 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
     return R, Wt
 
 
-@inner_fused
+@inner
 def _corners(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh):
     """The corners relative to x, in units of h."""
     return ((a0 - x0) * invh, (a1 - x1) * invh, (a2 - x2) * invh, (b0 - x0) * invh, (b1 - x1) * invh,
             (b2 - x2) * invh, (c0 - x0) * invh, (c1 - x1) * invh, (c2 - x2) * invh)
 
 
-@inlined_fused
+@inlined
 def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, lt12, lt20):
     """(R_t, ∫_t W dA in units of h, n0, n1, n2, dist^2 / h^2) of one triangle from raw coordinates:
     :func:`_frame` then :func:`_core`, as triangle_sum9 does over its batches (for numpy callers)."""
@@ -693,17 +711,17 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
     if not dist2 < 1.0:  # beyond h, or degenerate (NaN)
         return 0.0, 0.0, 0.0, 0.0, 0.0, dist2
     R, Wt = _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
-                  ad_2, el_2, kid, side)
+                  ad_2, el_2, kid, side, _NO_BATCH, np.int64(-1))
     return R, Wt, n0, n1, n2, dist2
 
 
-@inlined_fused
+@inlined
 def _add_moments(q, w, m1, m2, m3):
     wq = w * q
     return m1 + wq, m2 + wq * q, m3 + wq * q * q
 
 
-@inlined_fused  # one call site
+@inlined  # one call site
 def _quadrature_moments(G00, G11, G22, G01, G02, G12):
     """Means of r^2, r^4, r^6 over the triangle by the 12-point rule, from the Gram matrix G_ij =
     u_i . u_j of its corners: at barycentric l, r^2 = sum l_i l_j G_ij. Within an orbit (a, a, b)
@@ -732,7 +750,7 @@ def _quadrature_moments(G00, G11, G22, G01, G02, G12):
     return m1, m2, m3
 
 
-@inner_fused
+@inner
 def _in_ball_batch(buf, n, kid, tau2):
     """The first ``n`` triangles of the batch ``buf`` (rows as :data:`_B_U` .. :data:`_B_Y`), each
     wholly inside the ball, for a kernel that is one even polynomial (poly6): per triangle ok (1.0 or
@@ -752,12 +770,12 @@ def _in_ball_batch(buf, n, kid, tau2):
     gc0, gc1, gc2, gc3 = _EVG[kid, 0], _EVG[kid, 1], _EVG[kid, 2], _EVG[kid, 3]
     wc0, wc1, wc2, wc3 = _EVW[kid, 0], _EVW[kid, 1], _EVW[kid, 2], _EVW[kid, 3]
     for q in range(n):
-        u00, u01, u02 = buf[q], buf[BATCH + q], buf[2 * BATCH + q]
-        u10, u11, u12 = buf[3 * BATCH + q], buf[4 * BATCH + q], buf[5 * BATCH + q]
-        u20, u21, u22 = buf[6 * BATCH + q], buf[7 * BATCH + q], buf[8 * BATCH + q]
+        u00, u01, u02 = buf[q], buf[BALL + q], buf[2 * BALL + q]
+        u10, u11, u12 = buf[3 * BALL + q], buf[4 * BALL + q], buf[5 * BALL + q]
+        u20, u21, u22 = buf[6 * BALL + q], buf[7 * BALL + q], buf[8 * BALL + q]
         # edges from the world coordinates (exact to the corners' own rounding)
-        e10, e11, e12 = buf[9 * BATCH + q], buf[10 * BATCH + q], buf[11 * BATCH + q]
-        e20, e21, e22 = buf[12 * BATCH + q], buf[13 * BATCH + q], buf[14 * BATCH + q]
+        e10, e11, e12 = buf[9 * BALL + q], buf[10 * BALL + q], buf[11 * BALL + q]
+        e20, e21, e22 = buf[12 * BALL + q], buf[13 * BALL + q], buf[14 * BALL + q]
         uu0 = u00 * u00 + u01 * u01 + u02 * u02
         uu1 = u10 * u10 + u11 * u11 + u12 * u12
         uu2 = u20 * u20 + u21 * u21 + u22 * u22
@@ -783,17 +801,17 @@ def _in_ball_batch(buf, n, kid, tau2):
         # the angle's error is about eps (3 |u_min| |N| + 16 P) / |X + iY|: kept below ~1e-13
         ok = Y * Y > 100.0 * tau2 * NN and X * X + Y * Y >= _VOS_CLEAR2 * (9.0 * umin2 * NN + 256.0 * P * P)
         m1, m2, m3 = _quadrature_moments(uu0, uu1, uu2, G01, G02, G12)
-        buf[_B_OK * BATCH + q] = 1.0 if ok else 0.0
-        buf[_B_RQ * BATCH + q] = 0.5 * Y * (gc0 + gc1 * m1 + gc2 * m2 + gc3 * m3)
-        buf[_B_SW * BATCH + q] = 0.5 * (wc0 + wc1 * m1 + wc2 * m2 + wc3 * m3)
-        buf[_B_N * BATCH + q] = N0
-        buf[(_B_N + 1) * BATCH + q] = N1
-        buf[(_B_N + 2) * BATCH + q] = N2
-        buf[_B_X * BATCH + q] = X
-        buf[_B_Y * BATCH + q] = Y
+        buf[_B_OK * BALL + q] = 1.0 if ok else 0.0
+        buf[_B_RQ * BALL + q] = 0.5 * Y * (gc0 + gc1 * m1 + gc2 * m2 + gc3 * m3)
+        buf[_B_SW * BALL + q] = 0.5 * (wc0 + wc1 * m1 + wc2 * m2 + wc3 * m3)
+        buf[_B_N * BALL + q] = N0
+        buf[(_B_N + 1) * BALL + q] = N1
+        buf[(_B_N + 2) * BALL + q] = N2
+        buf[_B_X * BALL + q] = X
+        buf[_B_Y * BALL + q] = Y
 
 
-@inlined_fused
+@inlined
 def _seg2(adv, ell, t0, t1):
     ts = 0.0
     if t0 > 0.0:
@@ -806,14 +824,14 @@ def _seg2(adv, ell, t0, t1):
 # ---------------------------------------------------------------------------------------
 # sums over triangles, points on the surface
 # ---------------------------------------------------------------------------------------
-@inner_fused
+@inner
 def surface_tol(x0, x1, x2, h):
     """tau in units of h: x within tau of a triangle counts as on the surface (1e-11 h, or the
     rounding of x's own coordinates)."""
     return 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
 
 
-@inlined_fused
+@inlined
 def _triangle_corners(ids, k, V, F):
     """(vertex ids of triangle ids[k] (unsigned: numba emits no negative-index wraparound for them),
     then its corners' 9 coordinates)."""
@@ -824,7 +842,7 @@ def _triangle_corners(ids, k, V, F):
     return i, j, l, V[i, 0], V[i, 1], V[i, 2], V[j, 0], V[j, 1], V[j, 2], V[l, 0], V[l, 1], V[l, 2]
 
 
-@inner_fused
+@inner
 def _frame_batch(buf):
     """:func:`_frame` of the BATCH triangles in the batch rows of ``buf``, into their frame rows. Always
     all BATCH lanes (the caller fills the unused ones with a triangle beyond h): a constant trip count,
@@ -865,7 +883,41 @@ def _frame_batch(buf):
         buf[_T_D2 * BATCH + q] = dist2
 
 
-@inner_fused
+@inlined
+def _batch_interval(buf, q, e, f, b2, b, kid, need_phi):
+    """:func:`_interval` of edge e -> f of the framed triangle in lane q, into its interval rows."""
+    o = (_T_EDGE + 4 * e) * BATCH + q
+    ok, X, Y, PX, PY, eo, rr, ww = _interval(
+        buf[o + 3 * BATCH], buf[o + 2 * BATCH], buf[o], buf[o + BATCH], buf[(_T_UU + e) * BATCH + q],
+        buf[(_T_UU + f) * BATCH + q], buf[(_T_R + e) * BATCH + q], buf[(_T_R + f) * BATCH + q], b2, b, kid,
+        np.int64(0), need_phi, False)
+    w = (_T_IV + 8 * e) * BATCH + q
+    buf[w] = 1.0 if ok else 0.0
+    buf[w + BATCH] = X
+    buf[w + 2 * BATCH] = Y
+    buf[w + 3 * BATCH] = PX
+    buf[w + 4 * BATCH] = PY
+    buf[w + 5 * BATCH] = eo
+    buf[w + 6 * BATCH] = rr
+    buf[w + 7 * BATCH] = ww
+
+
+@inner
+def _interval_batch(buf, kid):
+    """For a kernel of one even piece (poly6): :func:`_interval` of the three edges of the BATCH framed
+    triangles in ``buf``, into their interval rows, in one loop that LLVM vectorises (no log: the
+    kernel has no odd powers). All BATCH lanes, as :func:`_frame_batch`; lanes whose triangle lies
+    beyond h, or whose foot is on an edge's line, are computed and ignored."""
+    b2 = _BR2[kid, 0]
+    b = _BR[kid, 0]
+    for q in range(BATCH):
+        need_phi = max(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q]) >= b2
+        _batch_interval(buf, q, np.int64(0), np.int64(1), b2, b, kid, need_phi)
+        _batch_interval(buf, q, np.int64(1), np.int64(2), b2, b, kid, need_phi)
+        _batch_interval(buf, q, np.int64(2), np.int64(0), b2, b, kid, need_phi)
+
+
+@inner
 def _add_batch(buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best):
     """The batch's ``nb`` in-ball triangles (:func:`_in_ball_batch`) added to triangle_sum9's running
     sums; the places (in the candidate list) of those the split cannot take go to row _B_REDO, for
@@ -874,17 +926,17 @@ def _add_batch(buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best
     _in_ball_batch(buf, nb, kid, tau2)
     n_redo = 0
     for q in range(nb):
-        if buf[_B_OK * BATCH + q] == 0.0:
-            buf[_B_REDO * BATCH + n_redo] = buf[_B_K * BATCH + q]
+        if buf[_B_OK * BALL + q] == 0.0:
+            buf[_B_REDO * BALL + n_redo] = buf[_B_K * BALL + q]
             n_redo += 1
             continue
-        X = buf[_B_X * BATCH + q]
-        Y = buf[_B_Y * BATCH + q]
-        N0 = buf[_B_N * BATCH + q]
-        N1 = buf[(_B_N + 1) * BATCH + q]
-        N2 = buf[(_B_N + 2) * BATCH + q]
-        sw = buf[_B_SW * BATCH + q]
-        R += buf[_B_RQ * BATCH + q]
+        X = buf[_B_X * BALL + q]
+        Y = buf[_B_Y * BALL + q]
+        N0 = buf[_B_N * BALL + q]
+        N1 = buf[(_B_N + 1) * BALL + q]
+        N2 = buf[(_B_N + 2) * BALL + q]
+        sw = buf[_B_SW * BALL + q]
+        R += buf[_B_RQ * BALL + q]
         g0 -= sw * N0
         g1 -= sw * N1
         g2 -= sw * N2
@@ -919,7 +971,7 @@ def _batch_buffer(typingctx):
     return array(), codegen
 
 
-@inner_fused
+@inner
 def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     """(sum R_t, grad gamma' (3), min dist^2 / h^2) over the triangles F[ids[:n_ids]], without the
     solid indicator: a point on a triangle's plane (to rounding) takes the side ``side``, so the
@@ -938,6 +990,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     # (_add_batch); the others, and the split's rejects, are framed in batches (_frame_batch), then
     # those within h go through _core
     even = _EVEN[kid] != 0
+    vec = even and _NB[kid] == 1 and _ODD[kid] == 0  # the intervals in batches too (_interval_batch)
     buf = _batch_buffer()
     nb = 0
     ni = 0
@@ -956,6 +1009,8 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                 for r, v in enumerate((4.0, 0.0, 0.0, 5.0, 0.0, 0.0, 4.0, 1.0, 0.0)):
                     buf[(_T_U + r) * BATCH + q] = v
             _frame_batch(buf)
+            if vec:
+                _interval_batch(buf, kid)
             for q in range(nb):
                 dist2 = buf[_T_D2 * BATCH + q]
                 if dist2 < best:  # (a degenerate triangle's NaN is never taken)
@@ -968,7 +1023,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                               buf[_T_D * BATCH + q], buf[_T_UMIN2 * BATCH + q], buf[e], buf[e + BATCH],
                               buf[e + 2 * BATCH], buf[e + 3 * BATCH], buf[e + 4 * BATCH], buf[e + 5 * BATCH],
                               buf[e + 6 * BATCH], buf[e + 7 * BATCH], buf[e + 8 * BATCH], buf[e + 9 * BATCH],
-                              buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side)
+                              buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side, buf, q if vec else -1)
                 R += r
                 g0 -= wt * buf[_T_N * BATCH + q]
                 g1 -= wt * buf[(_T_N + 1) * BATCH + q]
@@ -977,7 +1032,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
             continue
         # the in-ball batch's rejects first, then the list, then the last in-ball batch
         if q_redo < n_redo:
-            t = np.int64(buf[_B_REDO * BATCH + q_redo])
+            t = np.int64(buf[_B_REDO * BALL + q_redo])
             ci, cj, cl, a0, a1, a2, b0, b1, b2, c0, c1, c2 = _triangle_corners(ids, t, V, F)
             q_redo += 1
             ball = False
@@ -1001,9 +1056,9 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
             for r, v in enumerate((u00, u01, u02, u10, u11, u12, u20, u21, u22, (b0 - a0) * invh, (b1 - a1) * invh,
                                    (b2 - a2) * invh, (c0 - a0) * invh, (c1 - a1) * invh, (c2 - a2) * invh,
                                    float(t))):
-                buf[(_B_U + r) * BATCH + ni] = v
+                buf[(_B_U + r) * BALL + ni] = v
             ni += 1
-            if ni == BATCH:
+            if ni == BALL:
                 R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo = _add_batch(
                     buf, ni, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
                 ni = 0
@@ -1019,7 +1074,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     return R, g0 * invh, g1 * invh, g2 * invh, best
 
 
-@inner_fused
+@inner
 def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
     """Angle-weighted normal of the features nearest to x over the triangles within sqrt(tau2) h:
     each triangle's normal weighted by its angle at its own nearest point (2 pi face, pi edge,
@@ -1095,7 +1150,7 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
     return N0, N1, N2
 
 
-@inner_fused
+@inner
 def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
     """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x = (x0, x1, x2) from the triangles
     F[ids[:n_ids]] (a superset of those within h is fine) plus the indicator ind = 1 if ``inside``

@@ -1,5 +1,5 @@
-"""The compile options shared by the runtime's compiled functions: plain inner calls, and inlined pieces
-(and the exact path's fused-multiply-add variants of both), and the freshness of their disk cache."""
+"""The compile options shared by the runtime's compiled functions: plain inner calls, inlined pieces
+(with or without numba's division checks), and the freshness of their disk cache."""
 import hashlib
 import os
 from pathlib import Path
@@ -21,21 +21,20 @@ inner = numba.njit(**_INNER)
 #: Compiled callers only (no wrappers), no reference counting.
 inlined = numba.njit(**_INNER, forceinline=True)
 
-#: the exact path's forms of both: LLVM may fuse a multiply and an add into one fused multiply-add
-#: (one rounding instead of two, never less exact), 0.91 of the time per crossing triangle (bunny,
-#: h = 1 edge, benchmarks/bench_exact_triangles.py). Only there: the rest of the runtime breaks
-#: distance ties by comparing values that two copies of one expression compute, and fusion may
-#: round two copies differently. No other fast-math flag: reassociation or finite-math assumptions
-#: would undo the cancellation and the NaN and infinity handling the code is written for.
-CONTRACT = {"contract"}
-inner_fused = numba.njit(**_INNER, fastmath=CONTRACT)
-inlined_fused = numba.njit(**_INNER, forceinline=True, fastmath=CONTRACT)
+# No fast-math flag at all, not even the fusion of a multiply and an add: LLVM fuses where the
+# surrounding code lets it, so two copies of one function (the one a function's own library holds and
+# the one inlined into its caller's, or a process that compiled the runtime and one that loaded it
+# from the cache) would round apart. Measured: with fusion allowed, a process that compiled
+# the exact path and one that loaded it disagreed in the last bit for 282 of 20,000 bunny
+# particles; fusion was 0.91 of the time of a crossing triangle. Without it every copy, vectorised or
+# not, does the same IEEE operations in the same order, so both triangles of an edge round alike and
+# every rank, worker and process gets the same bits.
 
-#: the same without numba's division checks (x / 0 is inf or NaN, as in numpy, not an exception):
-#: each check is an exit from the loop it sits in, and LLVM vectorises no loop with exits. For the
-#: exact path's per-triangle frame, which its batch loop vectorises; a degenerate triangle's NaN is
-#: skipped by the callers
-inlined_fused_unchecked = numba.njit(**_INNER, forceinline=True, fastmath=CONTRACT, error_model="numpy")
+#: the inlined form without numba's division checks (x / 0 is inf or NaN, as in numpy, not an
+#: exception): each check is an exit from the loop it sits in, and LLVM vectorises no loop with
+#: exits. For the exact path's per-triangle frame and edge intervals, which its batch loops
+#: vectorise; a degenerate triangle's NaN is skipped by the callers
+inlined_unchecked = numba.njit(**_INNER, forceinline=True, error_model="numpy")
 
 
 def _sources_digest() -> str:

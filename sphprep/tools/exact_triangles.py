@@ -14,7 +14,7 @@ import numpy as np
 from numba import prange
 
 from sphprep.runtime.exact_path import _build, _tri, kernel_id, solid_fraction9
-from sphprep.runtime.jit import CONTRACT, drop_stale_cache, inner_fused
+from sphprep.runtime.jit import drop_stale_cache, inner
 
 # its compiled functions inline the runtime's: their cache goes stale with the runtime's sources
 drop_stale_cache(__file__)
@@ -33,7 +33,7 @@ def radial_tables(kernel):
     return br ** 2, gR.copy(), gRi.copy(), gW.copy(), w.copy(), float(f1)
 
 
-@inner_fused
+@inner
 def _lexless(p0, p1, p2, q0, q1, q2):
     """p < q lexicographically: the tie-break of equal distances when no vertex ids are known."""
     if p0 != q0:
@@ -43,7 +43,7 @@ def _lexless(p0, p1, p2, q0, q1, q2):
     return p2 < q2
 
 
-@numba.njit(cache=True, fastmath=CONTRACT)
+@numba.njit(cache=True)
 def triangle_term(x, a, b, c, h, kernel_id, side):
     """One triangle's (R_t, gx, gy, gz): R_t(x) and its contribution -n_t ∫_{t ∩ ball} W dA to
     grad gamma' (1/length).  x, a, b, c: length-3 float64 arrays (triangle a, b, c with the fluid
@@ -59,7 +59,7 @@ def triangle_term(x, a, b, c, h, kernel_id, side):
     return R, s * n0, s * n1, s * n2
 
 
-@numba.njit(cache=True, fastmath=CONTRACT)
+@numba.njit(cache=True)
 def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
     """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x (length-3 float64) from the triangles
     F[tri_ids[:n_tri]] (faces (M,3) int64 of vertices V (N,3) float64; a superset of those within
@@ -69,7 +69,7 @@ def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
     return solid_fraction9(x[0], x[1], x[2], tri_ids, n_tri, V, F, h, kernel_id, inside)
 
 
-@numba.njit(cache=True, parallel=True, fastmath=CONTRACT)
+@numba.njit(cache=True, parallel=True)
 def solid_fraction_batch(points, V, F, h, kernel_id, inside_flags):
     """(gamma' (P,), grad gamma' (P,3)) at points (P,3) float64, brute force over all faces (tests,
     bench), with a bounding-sphere rejection; ``inside_flags`` (P,) bool: the solid indicator of
