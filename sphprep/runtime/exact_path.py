@@ -242,8 +242,9 @@ QUADRATURE = np.array([
 #: the split cannot take (_B_REDO). Every other candidate goes BATCH at a time through
 #: :func:`_frame_batch`, in rows of BATCH doubles after those (from row _T_U of BATCH): its corners
 #: relative to x, the tie-break flags, its frame (normal, uu, r, d, umin2, per
-#: edge t0, t1, |height|, l, then dist^2), and for a one-piece even kernel (poly6) each edge's
-#: interval (:func:`_interval_batch`: ok, X, Y, PX, PY, the octant estimate, the two moment sums).
+#: edge t0, t1, |height|, l, then dist^2), and for a one-piece even kernel (poly6) its edges'
+#: intervals folded into its products and sums (:func:`_interval_batch`: PR, PI and their octant
+#: sum, QR, QI and theirs, the two moment sums, entered).
 #: BATCH is a multiple of every vector width (8 doubles with AVX-512) and small, since a particle with a
 #: few triangles pays for a whole batch (the thin-plate case: 1.04 at 8, 1.34 at 16, bench_ab)
 BATCH = 8
@@ -251,7 +252,7 @@ BALL = 16
 _B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24
 _T_U = 25 * BALL // BATCH
 _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _T_IV = (_T_U + k for k in (9, 12, 15, 18, 21, 22, 23, 35, 36))
-_B_ROWS = _T_IV + 24
+_B_ROWS = _T_IV + 9
 _NO_BATCH = np.zeros(1)
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
@@ -633,19 +634,18 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
         mR = 0.0
         sW = 0.0
         entered = False
+        if q >= 0:  # the three edges' products, from the batch (_interval_batch)
+            o = _T_IV * BATCH + q
+            PR, PI, eP, QR, QI, eQ = buf[o], buf[o + BATCH], buf[o + 2 * BATCH], buf[o + 3 * BATCH], buf[o + 4 * BATCH], buf[o + 5 * BATCH]
+            mR, sW, entered = buf[o + 6 * BATCH], buf[o + 7 * BATCH], buf[o + 8 * BATCH] != 0.0
         # the three edges in one loop over homogeneous tuples: one inlined copy of _interval (LLVM
         # unrolls the loop), not three for numba to type
-        for e in range(3):
+        for e in range(3 if q < 0 else 0):
             el = els[e]
             if el == 0.0:
                 continue
-            if q >= 0:
-                o = (_T_IV + 8 * e) * BATCH + q
-                ok, X, Y, PX, PY = buf[o] != 0.0, buf[o + BATCH], buf[o + 2 * BATCH], buf[o + 3 * BATCH], buf[o + 4 * BATCH]
-                eo, rr, ww = buf[o + 5 * BATCH], buf[o + 6 * BATCH], buf[o + 7 * BATCH]
-            else:
-                ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e],
-                                                         rs[e + 1], bb2, bb, kid, p, need_phi, odd)
+            ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e],
+                                                     rs[e + 1], bb2, bb, kid, p, need_phi, odd)
             if need_phi:
                 QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
                 eQ += eo
@@ -884,37 +884,53 @@ def _frame_batch(buf):
 
 
 @inlined
-def _batch_interval(buf, q, e, f, b2, b, kid, need_phi):
-    """:func:`_interval` of edge e -> f of the framed triangle in lane q, into its interval rows."""
+def _batch_interval(buf, q, e, f, b2, b, kid, need_phi, PR, PI, eP, QR, QI, eQ, mR, sW, entered):
+    """Edge e -> f of the framed triangle in lane q (:func:`_interval`) folded into the triangle's
+    products and sums, as :func:`_core` folds them (the same operations in the same order), with
+    selects for its branches, so that the loop around it stays one vector body."""
     o = (_T_EDGE + 4 * e) * BATCH + q
+    el = buf[o + 3 * BATCH]
     ok, X, Y, PX, PY, eo, rr, ww = _interval(
-        buf[o + 3 * BATCH], buf[o + 2 * BATCH], buf[o], buf[o + BATCH], buf[(_T_UU + e) * BATCH + q],
+        el, buf[o + 2 * BATCH], buf[o], buf[o + BATCH], buf[(_T_UU + e) * BATCH + q],
         buf[(_T_UU + f) * BATCH + q], buf[(_T_R + e) * BATCH + q], buf[(_T_R + f) * BATCH + q], b2, b, kid,
         np.int64(0), need_phi, False)
-    w = (_T_IV + 8 * e) * BATCH + q
-    buf[w] = 1.0 if ok else 0.0
-    buf[w + BATCH] = X
-    buf[w + 2 * BATCH] = Y
-    buf[w + 3 * BATCH] = PX
-    buf[w + 4 * BATCH] = PY
-    buf[w + 5 * BATCH] = eo
-    buf[w + 6 * BATCH] = rr
-    buf[w + 7 * BATCH] = ww
+    use = el != 0.0  # the foot on this edge's line: the edge adds nothing
+    phi = use and need_phi
+    QR, QI, eQ = (QR * PX - QI * PY, QR * PY + QI * PX, eQ + eo) if phi else (QR, QI, eQ)
+    psi = use and ok
+    PR, PI = (PR * X - PI * Y, PR * Y + PI * X) if psi else (PR, PI)
+    eP = eP + _octant(X, Y) if psi else eP
+    mR = mR + rr if psi else mR
+    sW = sW + ww if psi else sW
+    return PR, PI, eP, QR, QI, eQ, mR, sW, entered or psi
 
 
 @inner
 def _interval_batch(buf, kid):
-    """For a kernel of one even piece (poly6): :func:`_interval` of the three edges of the BATCH framed
-    triangles in ``buf``, into their interval rows, in one loop that LLVM vectorises (no log: the
-    kernel has no odd powers). All BATCH lanes, as :func:`_frame_batch`; lanes whose triangle lies
-    beyond h, or whose foot is on an edge's line, are computed and ignored."""
+    """For a kernel of one even piece (poly6): the three edges of each of the BATCH framed triangles
+    in ``buf`` (:func:`_batch_interval`), folded into the triangle's products and sums and stored in
+    its interval rows (PR, PI, their octant sum, QR, QI, theirs, the two moment sums, entered), in
+    one loop that LLVM vectorises (no log: the kernel has no odd powers). All BATCH lanes, as
+    :func:`_frame_batch`; lanes whose triangle lies beyond h are computed and ignored."""
     b2 = _BR2[kid, 0]
     b = _BR[kid, 0]
     for q in range(BATCH):
         need_phi = max(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q]) >= b2
-        _batch_interval(buf, q, np.int64(0), np.int64(1), b2, b, kid, need_phi)
-        _batch_interval(buf, q, np.int64(1), np.int64(2), b2, b, kid, need_phi)
-        _batch_interval(buf, q, np.int64(2), np.int64(0), b2, b, kid, need_phi)
+        acc = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
+        acc = _batch_interval(buf, q, np.int64(0), np.int64(1), b2, b, kid, need_phi, *acc)
+        acc = _batch_interval(buf, q, np.int64(1), np.int64(2), b2, b, kid, need_phi, *acc)
+        PR, PI, eP, QR, QI, eQ, mR, sW, entered = _batch_interval(buf, q, np.int64(2), np.int64(0), b2, b, kid,
+                                                                  need_phi, *acc)
+        w = _T_IV * BATCH + q
+        buf[w] = PR
+        buf[w + BATCH] = PI
+        buf[w + 2 * BATCH] = eP
+        buf[w + 3 * BATCH] = QR
+        buf[w + 4 * BATCH] = QI
+        buf[w + 5 * BATCH] = eQ
+        buf[w + 6 * BATCH] = mR
+        buf[w + 7 * BATCH] = sW
+        buf[w + 8 * BATCH] = 1.0 if entered else 0.0
 
 
 @inner
