@@ -342,6 +342,20 @@ def test_atan2_within_two_ulp_of_libm():
     assert np.all(np.signbit(out) == np.signbit(want))
     assert np.max(np.abs(out - want) / np.spacing(np.abs(want) + 1e-300)) <= 2.0
 
+    # the branch-free form that the batch loops vectorise: the same bits, NaN only where both
+    # magnitudes are zero or both infinite (those go to libm)
+    @numba.njit
+    def lanes(y, x, out):
+        for i in range(y.shape[0]):
+            out[i] = ep._atan2_lanes(y[i], x[i])
+
+    fast = np.empty_like(y)
+    lanes(y, x, fast)
+    special = (np.maximum(abs(y), abs(x)) == 0) | np.isinf(np.minimum(abs(y), abs(x)))
+    assert special.sum() == 8
+    assert np.array_equal(np.isnan(fast), special)
+    assert np.array_equal(fast[~special], out[~special])
+
 
 def _rotated_plate(thickness, seed):
     """A 1 x 0.7 plate of the given thickness about the origin, turned by a random rotation q (no

@@ -252,7 +252,7 @@ BALL = 16
 _B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24
 _T_U = 25 * BALL // BATCH
 _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _T_IV = (_T_U + k for k in (9, 12, 15, 18, 21, 22, 23, 35, 36))
-_B_ROWS = _T_IV + 9
+_B_ROWS = _T_IV + 11
 _NO_BATCH = np.zeros(1)
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
@@ -442,21 +442,12 @@ with localcontext() as _ctx:
     (_PI2_HI, _PI2_LO), (_PI_HI, _PI_LO) = (_double_double(m * _atan_decimal(Decimal(1))) for m in (2, 4))
 
 
-@inner
-def _atan2(y, x):
-    """atan2 to 2 ulp of numpy's (4e5 random pairs and the special values, in the tests), in about
-    8 ns against libm's 21 ns:
-    atan(t) = atan(c) + atan((t - c) / (1 + t c)) with t = min / max of |x|, |y|, c the nearest
-    k / 64 (t - c is exact) and five terms of the series for the rest (|.| <= 1/128); then the
-    octant. Zeros, infinities and NaN go to libm."""
-    ax = abs(x)
-    ay = abs(y)
-    swap = ay > ax
-    num = ax if swap else ay
-    den = ay if swap else ax
-    if not (den > 0.0 and num <= 1.7e308):
-        return math.atan2(y, x)
-    t = num / den
+@inlined_unchecked
+def _atan2_reduced(t, swap, x, y):
+    """atan2(y, x) from t = min / max of |x|, |y| (swap: |y| the larger), to 2 ulp of numpy's (4e5
+    random pairs and the special values, in the tests), in about 8 ns against libm's 21 ns:
+    atan(t) = atan(c) + atan((t - c) / (1 + t c)), c the nearest k / 64 (t - c is exact) and five
+    terms of the series for the rest (|.| <= 1/128); then the octant."""
     k = int(t * 64.0 + 0.5)
     c = k * (1.0 / 64.0)
     d = (t - c) / (1.0 + t * c)
@@ -470,6 +461,33 @@ def _atan2(y, x):
     return math.copysign(a, y)
 
 
+@inlined_unchecked
+def _min_max(x, y):
+    """(min, max of |x| and |y|, whether |y| is the larger)."""
+    ax = abs(x)
+    ay = abs(y)
+    swap = ay > ax
+    return (ax if swap else ay), (ay if swap else ax), swap
+
+
+@inner
+def _atan2(y, x):
+    """atan2 by :func:`_atan2_reduced`; zeros of both, infinities of both and NaN go to libm."""
+    num, den, swap = _min_max(x, y)
+    if not (den > 0.0 and num <= 1.7e308):
+        return math.atan2(y, x)
+    return _atan2_reduced(num / den, swap, x, y)
+
+
+@inlined_unchecked
+def _atan2_lanes(y, x):
+    """:func:`_atan2` without calls, for a batch loop to vectorise: NaN where that one calls libm."""
+    num, den, swap = _min_max(x, y)
+    ok = den > 0.0 and num <= 1.7e308
+    a = _atan2_reduced(num / den if ok else 0.0, swap, x, y)  # (a NaN t: an undefined table index)
+    return a if ok else np.nan
+
+
 @inlined
 def _octant(X, Y):
     """The argument of X + iY to within pi/8 (octant centre), without a division."""
@@ -481,11 +499,18 @@ def _octant(X, Y):
     return a
 
 
+@inlined_unchecked
+def _unwrap_lanes(PR, PI, est):
+    """:func:`_unwrap` for a batch loop: NaN where :func:`_atan2_lanes` is."""
+    g = _atan2_lanes(PI + 0.0, PR)
+    return g + _TWO_PI * math.floor((est - g) * _INV_TWO_PI + 0.5)  # est - g: 2 pi k to within 7 pi / 8
+
+
 @inner
 def _unwrap(PR, PI, est):
     """The sum of the arguments of the factors of PR + i PI, given their octant estimates' sum."""
     g = _atan2(PI + 0.0, PR)
-    return g + _TWO_PI * math.floor((est - g) * _INV_TWO_PI + 0.5)  # est - g: 2 pi k to within 7 pi / 8
+    return g + _TWO_PI * math.floor((est - g) * _INV_TWO_PI + 0.5)
 
 
 @inlined
@@ -656,7 +681,9 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
                 mR += rr
                 sW += ww
         if entered:
-            psi = _unwrap(PR, PI, eP)  # sum over sub-triangles of sig * Delta Psi
+            psi = buf[(_T_IV + 9) * BATCH + q] if q >= 0 else np.nan  # the batch's, where it has one
+            if psi != psi:
+                psi = _unwrap(PR, PI, eP)  # sum over sub-triangles of sig * Delta Psi
             if odd:
                 R += sgn * (_poly(kid, _KPR, p, ad) * psi + mR)
                 Wt += _poly(kid, _KPW, p, ad) * psi + sW
@@ -664,7 +691,12 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
                 R += sgn * (_GRID[kid, p] * psi + mR)
                 Wt += sW
         if need_phi:  # the angle outside this piece's ball, summed over the sub-triangles
-            phi = _unwrap(QR, QI, eQ) if entered or span < 0.0 else span
+            if entered or span < 0.0:
+                phi = buf[(_T_IV + 10) * BATCH + q] if q >= 0 else np.nan
+                if phi != phi:
+                    phi = _unwrap(QR, QI, eQ)
+            else:
+                phi = span
             if p == 0:
                 sphi0 = phi
             else:
@@ -931,6 +963,8 @@ def _interval_batch(buf, kid):
         buf[w + 6 * BATCH] = mR
         buf[w + 7 * BATCH] = sW
         buf[w + 8 * BATCH] = 1.0 if entered else 0.0
+        buf[w + 9 * BATCH] = _unwrap_lanes(PR, PI, eP)
+        buf[w + 10 * BATCH] = _unwrap_lanes(QR, QI, eQ)
 
 
 @inner
