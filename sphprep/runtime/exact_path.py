@@ -244,15 +244,17 @@ QUADRATURE = np.array([
 #: relative to x, the tie-break flags, its frame (normal, uu, r, d, umin2, per
 #: edge t0, t1, |height|, l, then dist^2), and for a one-piece even kernel (poly6) its edges'
 #: intervals folded into its products and sums (:func:`_interval_batch`: PR, PI and their octant
-#: sum, QR, QI and theirs, the two moment sums, entered).
+#: sum, QR, QI and theirs, the two moment sums, entered), the two angles, and the triangle's R_t,
+#: its ∫ W dA and whether those are final (not where an angle needs libm).
 #: BATCH is a multiple of every vector width (8 doubles with AVX-512) and small, since a particle with a
 #: few triangles pays for a whole batch (the thin-plate case: 1.04 at 8, 1.34 at 16, bench_ab)
 BATCH = 8
 BALL = 16
 _B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16, 17, 18, 19, 22, 23, 24
 _T_U = 25 * BALL // BATCH
-_T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _T_IV = (_T_U + k for k in (9, 12, 15, 18, 21, 22, 23, 35, 36))
-_B_ROWS = _T_IV + 11
+_T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _T_IV = (_T_U + k for k in (9, 12, 15, 18, 21, 22, 23, 35,
+                                                                                     36))
+_B_ROWS = _T_IV + 14
 _NO_BATCH = np.zeros(1)
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
@@ -605,6 +607,32 @@ def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
             t1_2, ad_2, el_2, dist2)
 
 
+@inlined_unchecked
+def _plane_sign(d, umin2, side):
+    """The side of the triangle's plane that x is on (+1 the fluid side), ``side`` where x lies
+    within the rounding of d itself (a few eps |u_k|)."""
+    sgn = 1.0 if d > 0.0 else -1.0
+    if abs(d) < 1e-12 and abs(d) <= 8.0 * _EPS * math.sqrt(abs(umin2)):  # (abs: a sqrt LLVM vectorises)
+        sgn = 1.0 if side >= 0.0 else -1.0
+    return sgn
+
+
+@inlined_unchecked
+def _span(el_0, el_1, el_2):
+    """The triangle's whole angle around the foot (2 pi inside, 0 outside; -1: the foot on an edge
+    line), the outside angle of a piece whose ball no edge enters."""
+    if el_0 > 0.0 and el_1 > 0.0 and el_2 > 0.0:
+        return _TWO_PI
+    return 0.0 if el_0 < 0.0 or el_1 < 0.0 or el_2 < 0.0 else -1.0
+
+
+@inlined_unchecked
+def _one_piece_outside(kid, d, ad, sgn, O):
+    """A one-piece kernel's constant radial parts over the angle O outside its ball: (R, W)."""
+    return ((-d * (_GRSUM[kid] - _poly(kid, _GR, np.int64(0), ad)) + sgn * _GRI[kid, 0] * (1.0 - ad)) * O,
+            (_GWSUM[kid] - _poly(kid, _GW, np.int64(0), ad)) * O)
+
+
 @inlined
 def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
           el_2, kid, side, buf, q):
@@ -613,11 +641,7 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
     ad = abs(d)
     if ad >= 1.0:  # the plane beyond h (a distance within h by rounding only)
         return 0.0, 0.0
-    # side of the plane: ``side`` within rounding of it
-    sgn = 1.0 if d > 0.0 else -1.0
-    if ad < 1e-12:  # within the rounding of d itself (a few eps |u_k|): the caller's side
-        if ad <= 8.0 * _EPS * math.sqrt(umin2):
-            sgn = 1.0 if side >= 0.0 else -1.0
+    sgn = _plane_sign(d, umin2, side)
     d = sgn * ad
     nb = _NB[kid]
     odd = _ODD[kid] != 0
@@ -634,14 +658,7 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
     t1s = (t1_0, t1_1, t1_2)
     uus = (uu0, uu1, uu2, uu0)
     rs = (r0, r1, r2, r0)
-    # the triangle's whole angle around the foot (2 pi inside, 0 outside; -1: the foot on an edge
-    # line), the outside angle of a piece whose ball no edge enters
-    if el_0 > 0.0 and el_1 > 0.0 and el_2 > 0.0:
-        span = _TWO_PI
-    elif el_0 < 0.0 or el_1 < 0.0 or el_2 < 0.0:
-        span = 0.0
-    else:
-        span = -1.0
+    span = _span(el_0, el_1, el_2)
     R = 0.0
     Wt = 0.0
     sphi0 = 0.0
@@ -661,7 +678,8 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
         entered = False
         if q >= 0:  # the three edges' products, from the batch (_interval_batch)
             o = _T_IV * BATCH + q
-            PR, PI, eP, QR, QI, eQ = buf[o], buf[o + BATCH], buf[o + 2 * BATCH], buf[o + 3 * BATCH], buf[o + 4 * BATCH], buf[o + 5 * BATCH]
+            PR, PI, eP = buf[o], buf[o + BATCH], buf[o + 2 * BATCH]
+            QR, QI, eQ = buf[o + 3 * BATCH], buf[o + 4 * BATCH], buf[o + 5 * BATCH]
             mR, sW, entered = buf[o + 6 * BATCH], buf[o + 7 * BATCH], buf[o + 8 * BATCH] != 0.0
         # the three edges in one loop over homogeneous tuples: one inlined copy of _interval (LLVM
         # unrolls the loop), not three for numba to type
@@ -704,10 +722,9 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
     # constant radial parts over the angles outside the balls
     if nb == 1:
         if need_last:
-            O = sphi0
-            gri = _GRI[kid, 0]
-            R += (-d * (_GRSUM[kid] - _poly(kid, _GR, np.int64(0), ad)) + sgn * gri * (1.0 - ad)) * O
-            Wt += (_GWSUM[kid] - _poly(kid, _GW, np.int64(0), ad)) * O
+            dR, dW = _one_piece_outside(kid, d, ad, sgn, sphi0)
+            R += dR
+            Wt += dW
     else:
         O1 = sphi1 if need_last else 0.0
         gri_l = _GRI[kid, nb - 1]
@@ -938,7 +955,7 @@ def _batch_interval(buf, q, e, f, b2, b, kid, need_phi, PR, PI, eP, QR, QI, eQ, 
 
 
 @inner
-def _interval_batch(buf, kid):
+def _interval_batch(buf, kid, side):
     """For a kernel of one even piece (poly6): the three edges of each of the BATCH framed triangles
     in ``buf`` (:func:`_batch_interval`), folded into the triangle's products and sums and stored in
     its interval rows (PR, PI, their octant sum, QR, QI, theirs, the two moment sums, entered), in
@@ -963,8 +980,32 @@ def _interval_batch(buf, kid):
         buf[w + 6 * BATCH] = mR
         buf[w + 7 * BATCH] = sW
         buf[w + 8 * BATCH] = 1.0 if entered else 0.0
-        buf[w + 9 * BATCH] = _unwrap_lanes(PR, PI, eP)
-        buf[w + 10 * BATCH] = _unwrap_lanes(QR, QI, eQ)
+        psi = _unwrap_lanes(PR, PI, eP)
+        phi = _unwrap_lanes(QR, QI, eQ)
+        buf[w + 9 * BATCH] = psi
+        buf[w + 10 * BATCH] = phi
+        # the rest of _core, for this one-piece kernel, with the same operations in the same order
+        d = buf[_T_D * BATCH + q]
+        ad = abs(d)
+        sgn = _plane_sign(d, buf[_T_UMIN2 * BATCH + q], side)
+        d = sgn * ad
+        e = _T_EDGE * BATCH + q
+        span = _span(buf[e + 3 * BATCH], buf[e + 7 * BATCH], buf[e + 11 * BATCH])
+        R = 0.0
+        Wt = 0.0
+        if entered:
+            R += sgn * (_GRID[kid, 0] * psi + mR)
+            Wt += sW
+        outside = entered or span < 0.0
+        if need_phi:
+            dR, dW = _one_piece_outside(kid, d, ad, sgn, phi if outside else span)
+            R += dR
+            Wt += dW
+        # final unless an angle needs libm's atan2 (NaN here): _core then takes the lane
+        final = (psi == psi or not entered) and (phi == phi or not (need_phi and outside))
+        buf[w + 11 * BATCH] = R if ad < 1.0 else 0.0
+        buf[w + 12 * BATCH] = Wt if ad < 1.0 else 0.0
+        buf[w + 13 * BATCH] = 1.0 if final else 0.0
 
 
 @inner
@@ -1060,20 +1101,25 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                     buf[(_T_U + r) * BATCH + q] = v
             _frame_batch(buf)
             if vec:
-                _interval_batch(buf, kid)
+                _interval_batch(buf, kid, side)
             for q in range(nb):
                 dist2 = buf[_T_D2 * BATCH + q]
                 if dist2 < best:  # (a degenerate triangle's NaN is never taken)
                     best = dist2
                 if not dist2 < 1.0:  # beyond h, or degenerate
                     continue
+                o = (_T_IV + 11) * BATCH + q
                 e = _T_EDGE * BATCH + q
-                r, wt = _core(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q],
-                              buf[_T_R * BATCH + q], buf[(_T_R + 1) * BATCH + q], buf[(_T_R + 2) * BATCH + q],
-                              buf[_T_D * BATCH + q], buf[_T_UMIN2 * BATCH + q], buf[e], buf[e + BATCH],
-                              buf[e + 2 * BATCH], buf[e + 3 * BATCH], buf[e + 4 * BATCH], buf[e + 5 * BATCH],
-                              buf[e + 6 * BATCH], buf[e + 7 * BATCH], buf[e + 8 * BATCH], buf[e + 9 * BATCH],
-                              buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side, buf, q if vec else -1)
+                if vec and buf[o + 2 * BATCH] != 0.0:  # the batch's whole answer
+                    r, wt = buf[o], buf[o + BATCH]
+                else:
+                    r, wt = _core(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q],
+                                  buf[(_T_UU + 2) * BATCH + q], buf[_T_R * BATCH + q], buf[(_T_R + 1) * BATCH + q],
+                                  buf[(_T_R + 2) * BATCH + q], buf[_T_D * BATCH + q], buf[_T_UMIN2 * BATCH + q],
+                                  buf[e], buf[e + BATCH], buf[e + 2 * BATCH], buf[e + 3 * BATCH], buf[e + 4 * BATCH],
+                                  buf[e + 5 * BATCH], buf[e + 6 * BATCH], buf[e + 7 * BATCH], buf[e + 8 * BATCH],
+                                  buf[e + 9 * BATCH], buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side, buf,
+                                  q if vec else -1)
                 R += r
                 g0 -= wt * buf[_T_N * BATCH + q]
                 g1 -= wt * buf[(_T_N + 1) * BATCH + q]
