@@ -255,6 +255,10 @@ _T_U = 25 * BALL // BATCH
 _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _T_IV = (_T_U + k for k in (9, 12, 15, 18, 21, 22, 23, 35,
                                                                                      36))
 _B_ROWS = _T_IV + 14
+#: a frame batch with at most this many triangles within h takes _core one by one instead of the
+#: interval batch, which costs about as much as three of them (bench_ab: the thin-plate case 0.81 at
+#: 3 against the batch always, bunny and spot at h = 1 edge 0.96 and 0.93, at 4 edges 0.99)
+_FEW_LANES = 3
 _NO_BATCH = np.zeros(1)
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
@@ -1100,7 +1104,13 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                 for r, v in enumerate((4.0, 0.0, 0.0, 5.0, 0.0, 0.0, 4.0, 1.0, 0.0)):
                     buf[(_T_U + r) * BATCH + q] = v
             _frame_batch(buf)
+            lanes = vec  # the rest of the form in the interval batch, unless few lanes would use it
             if vec:
+                within = 0
+                for q in range(nb):
+                    within += buf[_T_D2 * BATCH + q] < 1.0
+                lanes = within > _FEW_LANES
+            if lanes:
                 _interval_batch(buf, kid, side)
             for q in range(nb):
                 dist2 = buf[_T_D2 * BATCH + q]
@@ -1110,7 +1120,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                     continue
                 o = (_T_IV + 11) * BATCH + q
                 e = _T_EDGE * BATCH + q
-                if vec and buf[o + 2 * BATCH] != 0.0:  # the batch's whole answer
+                if lanes and buf[o + 2 * BATCH] != 0.0:  # the batch's whole answer
                     r, wt = buf[o], buf[o + BATCH]
                 else:
                     r, wt = _core(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q],
@@ -1119,7 +1129,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                                   buf[e], buf[e + BATCH], buf[e + 2 * BATCH], buf[e + 3 * BATCH], buf[e + 4 * BATCH],
                                   buf[e + 5 * BATCH], buf[e + 6 * BATCH], buf[e + 7 * BATCH], buf[e + 8 * BATCH],
                                   buf[e + 9 * BATCH], buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side, buf,
-                                  q if vec else -1)
+                                  q if lanes else -1)
                 R += r
                 g0 -= wt * buf[_T_N * BATCH + q]
                 g1 -= wt * buf[(_T_N + 1) * BATCH + q]
