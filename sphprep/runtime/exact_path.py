@@ -284,46 +284,46 @@ def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
     sW = _GWD[kid, p, 2] * D
     pA = A * r2A
     pB = B * r2B
-    K = (pB - pA + 2.0 * c2 * K) * (1.0 / 3.0)  # K_2
-    D = ell * K + d2 * D  # D_4
-    sR += _GRD[kid, p, 4] * D
-    sW += _GWD[kid, p, 4] * D
+    K = _fma(2.0 * c2, K, pB - pA) * (1.0 / 3.0)  # K_2
+    D = _fma(ell, K, d2 * D)  # D_4
+    sR = _fma(_GRD[kid, p, 4], D, sR)
+    sW = _fma(_GWD[kid, p, 4], D, sW)
     if maxp >= 6:
         pA *= r2A
         pB *= r2B
-        K = (pB - pA + 4.0 * c2 * K) * 0.2  # K_4
-        D = ell * K + d2 * D  # D_6
-        sR += _GRD[kid, p, 6] * D
-        sW += _GWD[kid, p, 6] * D
+        K = _fma(4.0 * c2, K, pB - pA) * 0.2  # K_4
+        D = _fma(ell, K, d2 * D)  # D_6
+        sR = _fma(_GRD[kid, p, 6], D, sR)
+        sW = _fma(_GWD[kid, p, 6], D, sW)
         if maxp >= 8:
             pA *= r2A
             pB *= r2B
-            K = (pB - pA + 6.0 * c2 * K) * (1.0 / 7.0)  # K_6
-            D = ell * K + d2 * D  # D_8
-            sR += _GRD[kid, p, 8] * D
-            sW += _GWD[kid, p, 8] * D
+            K = _fma(6.0 * c2, K, pB - pA) * (1.0 / 7.0)  # K_6
+            D = _fma(ell, K, d2 * D)  # D_8
+            sR = _fma(_GRD[kid, p, 8], D, sR)
+            sW = _fma(_GWD[kid, p, 8], D, sW)
     if _ODD[kid] != 0:
         K = dk1  # Delta K_{-1}
         D = ell * K  # Delta D'_1 (D_1's own coefficient is 0)
         pA = A * rA
         pB = B * rB
-        K = (pB - pA + c2 * K) * 0.5  # K_1
-        D = ell * K + d2 * D  # D'_3
-        sR += _GRD[kid, p, 3] * D
-        sW += _GWD[kid, p, 3] * D
+        K = _fma(c2, K, pB - pA) * 0.5  # K_1
+        D = _fma(ell, K, d2 * D)  # D'_3
+        sR = _fma(_GRD[kid, p, 3], D, sR)
+        sW = _fma(_GWD[kid, p, 3], D, sW)
         pA *= r2A
         pB *= r2B
-        K = (pB - pA + 3.0 * c2 * K) * 0.25  # K_3
-        D = ell * K + d2 * D  # D'_5
-        sR += _GRD[kid, p, 5] * D
-        sW += _GWD[kid, p, 5] * D
+        K = _fma(3.0 * c2, K, pB - pA) * 0.25  # K_3
+        D = _fma(ell, K, d2 * D)  # D'_5
+        sR = _fma(_GRD[kid, p, 5], D, sR)
+        sW = _fma(_GWD[kid, p, 5], D, sW)
         if maxp >= 7:
             pA *= r2A
             pB *= r2B
-            K = (pB - pA + 5.0 * c2 * K) * (1.0 / 6.0)  # K_5
-            D = ell * K + d2 * D  # D'_7
-            sR += _GRD[kid, p, 7] * D
-            sW += _GWD[kid, p, 7] * D
+            K = _fma(5.0 * c2, K, pB - pA) * (1.0 / 6.0)  # K_5
+            D = _fma(ell, K, d2 * D)  # D'_7
+            sR = _fma(_GRD[kid, p, 7], D, sR)
+            sW = _fma(_GWD[kid, p, 7], D, sW)
     return sR, sW
 
 
@@ -519,11 +519,20 @@ def _unwrap(PR, PI, est):
     return g + _TWO_PI * math.floor((est - g) * _INV_TWO_PI + 0.5)
 
 
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c with one rounding (LLVM's fma intrinsic): the same bits in every copy of the code
+    that uses it, where letting LLVM fuse on its own would not be."""
+    def codegen(context, builder, signature, args):
+        return builder.fma(*args)
+    return types.float64(types.float64, types.float64, types.float64), codegen
+
+
 @inlined
 def _poly(kid, tab, p, r):
     out = 0.0
     for m in range(tab.shape[2] - 1, -1, -1):
-        out = out * r + tab[kid, p, m]
+        out = _fma(out, r, tab[kid, p, m])
     return out
 
 

@@ -28,7 +28,8 @@ inlined = numba.njit(**_INNER, forceinline=True)
 # the exact path and one that loaded it disagreed in the last bit for 282 of 20,000 bunny
 # particles; fusion was 0.91 of the time of a crossing triangle. Without it every copy, vectorised or
 # not, does the same IEEE operations in the same order, so both triangles of an edge round alike and
-# every rank, worker and process gets the same bits.
+# every rank, worker and process gets the same bits. Where a fused multiply-add pays, the exact path
+# asks for one by name (``exact_path._fma``, LLVM's fma intrinsic): that is fused in every copy.
 
 #: the inlined form without numba's division checks (x / 0 is inf or NaN, as in numpy, not an
 #: exception): each check is an exit from the loop it sits in, and LLVM vectorises no loop with
