@@ -45,7 +45,8 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   :func:`_core`;
 - atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
 - the per-triangle pieces are always inlined (``jit.inlined``), so that a triangle is one body;
-- no fast-math, not even fused multiply-adds: every copy of a piece rounds alike (``jit``).
+- no fast-math flag, so LLVM fuses no multiply and add on its own and every copy of a piece rounds
+  alike (``jit``); the kernel polynomials and the moment recurrences fuse by name (:func:`_fma`).
 
 Kernels by integer id: 0 = poly6, 1 = cubic, 2 = wendland (DESIGN §1; h = support radius).
 
