@@ -40,8 +40,9 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball_batch`, over a
   batch of such triangles in one loop that LLVM vectorises);
 - every other candidate's frame (normal, edge directions, the foot's place against each edge, the
-  distance) is formed in batches too (:func:`_frame_batch`, one vector loop), for poly6 each edge's
-  clipped interval as well (:func:`_interval_batch`), and only the triangles within h go on through
+  distance) is formed in batches too (:func:`_frame_batch`, one vector loop), for poly6 the rest
+  of the sub-triangle form as well (:func:`_interval_batch`: the edges' clipped intervals, their
+  products, the two angles), and only the triangles within h that it does not serve go on through
   :func:`_core`;
 - atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
 - the per-triangle pieces are always inlined (``jit.inlined``), so that a triangle is one body;
@@ -651,7 +652,8 @@ def _one_piece_outside(kid, d, ad, sgn, O):
 def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
           el_2, kid, side, buf, q):
     """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`; with q >= 0 its
-    edges' intervals are read from lane q of ``buf`` (:func:`_interval_batch`), else computed here."""
+    edges' products, sums and angles are read from lane q of ``buf`` (:func:`_interval_batch`; an
+    angle the batch left NaN is computed here), else computed here."""
     ad = abs(d)
     if ad >= 1.0:  # the plane beyond h (a distance within h by rounding only)
         return 0.0, 0.0
