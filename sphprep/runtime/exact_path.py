@@ -649,6 +649,21 @@ def _one_piece_outside(kid, d, ad, sgn, O):
 
 
 @inlined
+def _fold_edge(PR, PI, eP, QR, QI, eQ, mR, sW, entered, psi, phi, X, Y, PX, PY, eo, rr, ww):
+    """One edge's interval (:func:`_interval`) folded into its triangle's products and sums: X + iY
+    into PR + iPI, its octant into eP and its moments into mR and sW where ``psi`` (the edge enters
+    the ball), PX + iPY into QR + iQI and eo into eQ where ``phi`` (the outside angle is needed).
+    Selects, not branches, so that a batch loop around it stays one vector body; :func:`_core` and
+    :func:`_interval_batch` both fold through it, so that every triangle rounds alike."""
+    QR, QI, eQ = (QR * PX - QI * PY, QR * PY + QI * PX, eQ + eo) if phi else (QR, QI, eQ)
+    PR, PI = (PR * X - PI * Y, PR * Y + PI * X) if psi else (PR, PI)
+    eP = eP + _octant(X, Y) if psi else eP
+    mR = mR + rr if psi else mR
+    sW = sW + ww if psi else sW
+    return PR, PI, eP, QR, QI, eQ, mR, sW, entered or psi
+
+
+@inlined
 def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
           el_2, kid, side, buf, q):
     """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`; with q >= 0 its
@@ -705,15 +720,8 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
                 continue
             ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e],
                                                      rs[e + 1], bb2, bb, kid, p, need_phi, odd)
-            if need_phi:
-                QR, QI = QR * PX - QI * PY, QR * PY + QI * PX
-                eQ += eo
-            if ok:
-                entered = True
-                PR, PI = PR * X - PI * Y, PR * Y + PI * X
-                eP += _octant(X, Y)
-                mR += rr
-                sW += ww
+            PR, PI, eP, QR, QI, eQ, mR, sW, entered = _fold_edge(PR, PI, eP, QR, QI, eQ, mR, sW, entered, ok,
+                                                                 need_phi, X, Y, PX, PY, eo, rr, ww)
         if entered:
             psi = buf[(_T_IV + 9) * BATCH + q] if q >= 0 else np.nan  # the batch's, where it has one
             if psi != psi:
@@ -951,8 +959,7 @@ def _frame_batch(buf):
 @inlined
 def _batch_interval(buf, q, e, f, b2, b, kid, need_phi, PR, PI, eP, QR, QI, eQ, mR, sW, entered):
     """Edge e -> f of the framed triangle in lane q (:func:`_interval`) folded into the triangle's
-    products and sums, as :func:`_core` folds them (the same operations in the same order), with
-    selects for its branches, so that the loop around it stays one vector body."""
+    products and sums by :func:`_fold_edge`, as :func:`_core` folds them."""
     o = (_T_EDGE + 4 * e) * BATCH + q
     el = buf[o + 3 * BATCH]
     ok, X, Y, PX, PY, eo, rr, ww = _interval(
@@ -960,23 +967,19 @@ def _batch_interval(buf, q, e, f, b2, b, kid, need_phi, PR, PI, eP, QR, QI, eQ, 
         buf[(_T_UU + f) * BATCH + q], buf[(_T_R + e) * BATCH + q], buf[(_T_R + f) * BATCH + q], b2, b, kid,
         np.int64(0), need_phi, False)
     use = el != 0.0  # the foot on this edge's line: the edge adds nothing
-    phi = use and need_phi
-    QR, QI, eQ = (QR * PX - QI * PY, QR * PY + QI * PX, eQ + eo) if phi else (QR, QI, eQ)
-    psi = use and ok
-    PR, PI = (PR * X - PI * Y, PR * Y + PI * X) if psi else (PR, PI)
-    eP = eP + _octant(X, Y) if psi else eP
-    mR = mR + rr if psi else mR
-    sW = sW + ww if psi else sW
-    return PR, PI, eP, QR, QI, eQ, mR, sW, entered or psi
+    return _fold_edge(PR, PI, eP, QR, QI, eQ, mR, sW, entered, use and ok, use and need_phi, X, Y, PX, PY, eo, rr,
+                      ww)
 
 
 @inner
 def _interval_batch(buf, kid, side):
-    """For a kernel of one even piece (poly6): the three edges of each of the BATCH framed triangles
-    in ``buf`` (:func:`_batch_interval`), folded into the triangle's products and sums and stored in
-    its interval rows (PR, PI, their octant sum, QR, QI, theirs, the two moment sums, entered), in
-    one loop that LLVM vectorises (no log: the kernel has no odd powers). All BATCH lanes, as
-    :func:`_frame_batch`; lanes whose triangle lies beyond h are computed and ignored."""
+    """For a kernel of one even piece (poly6): the rest of :func:`_core` for each of the BATCH framed
+    triangles in ``buf``, into its interval rows: the three edges (:func:`_batch_interval`) folded
+    into the triangle's products and sums (PR, PI, their octant sum, QR, QI, theirs, the two moment
+    sums, entered), the two angles, and its R_t, ∫ W dA and whether those are final (not where an
+    angle needs libm's atan2), in one loop that LLVM vectorises (no log: the kernel has no odd
+    powers). All BATCH lanes, as :func:`_frame_batch`; lanes whose triangle lies beyond h are
+    computed and ignored."""
     b2 = _BR2[kid, 0]
     b = _BR[kid, 0]
     for q in range(BATCH):

@@ -23,7 +23,7 @@ inlined = numba.njit(**_INNER, forceinline=True)
 
 # No fast-math flag at all, not even the fusion of a multiply and an add: LLVM fuses where the
 # surrounding code lets it, so two copies of one function (the one a function's own library holds and
-# the one inlined into its caller's, or a process that compiled the runtime and one that loaded it
+# the one linked into its caller's, or a process that compiled the runtime and one that loaded it
 # from the cache) would round apart. Measured: with fusion allowed, a process that compiled
 # the exact path and one that loaded it disagreed in the last bit for 282 of 20,000 bunny
 # particles; fusion was 0.91 of the time of a crossing triangle. Without it every copy, vectorised or
