@@ -357,6 +357,41 @@ def test_atan2_within_two_ulp_of_libm():
     assert np.array_equal(fast[~special], out[~special])
 
 
+def test_log_within_one_ulp_of_libm():
+    """The exact path's own log (exponent from the bits, atanh series) against numpy's over
+    1e-300 .. 1e300, near 1 (the ratios of the odd kernels' Delta asinh: no digits lost there), and
+    the special values: the scalar form hands those to libm, the branch-free one gives NaN there
+    and the same bits elsewhere."""
+    import numba
+
+    @numba.njit
+    def run(x, out, fast):
+        for i in range(x.shape[0]):
+            out[i] = ep._log(x[i])
+            fast[i] = ep._log_lanes(x[i])
+
+    rng = np.random.default_rng(31)
+    wide = 10.0 ** rng.uniform(-300, 300, 200_000)
+    near_one = 1.0 + rng.normal(size=100_000) * 10.0 ** rng.uniform(-15, -1, 100_000)
+    edges = np.array([np.sqrt(2.0), np.nextafter(np.sqrt(2.0), 0), np.sqrt(0.5), 2.0, 0.5, 1.0,
+                      np.nextafter(1.0, 2), np.nextafter(1.0, 0), 2.2250738585072014e-308, 1.7976931348623157e308])
+    special = np.array([0.0, -0.0, -1.0, 1e-310, np.inf, -np.inf, np.nan])
+    x = np.concatenate([wide, near_one, edges, special])
+    out = np.empty_like(x)
+    fast = np.empty_like(x)
+    run(x, out, fast)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        want = np.log(x)
+    ok = ~np.isnan(want)
+    assert np.array_equal(np.isnan(out), np.isnan(want))
+    assert np.array_equal(out[np.isinf(want)], want[np.isinf(want)])
+    finite = ok & np.isfinite(want)
+    assert np.max(np.abs(out[finite] - want[finite]) / np.spacing(np.abs(want[finite]) + 1e-300)) <= 1.0
+    n = len(special)
+    assert np.all(np.isnan(fast[-n:]))
+    assert np.array_equal(fast[:-n], out[:-n])
+
+
 def _rotated_plate(thickness, seed):
     """A 1 x 0.7 plate of the given thickness about the origin, turned by a random rotation q (no
     axis-aligned rounding): (V, F, q, half sizes)."""

@@ -40,11 +40,12 @@ Cost-saving identities (not in the numpy reference, same mathematics):
   Van Oosterom-Strackee angle, where that angle keeps its digits (:func:`_in_ball_batch`, over a
   batch of such triangles in one loop that LLVM vectorises);
 - every other candidate's frame (normal, edge directions, the foot's place against each edge, the
-  distance) is formed in batches too (:func:`_frame_batch`, one vector loop), for poly6 the rest
-  of the sub-triangle form as well (:func:`_interval_batch`: the edges' clipped intervals, their
-  products, the two angles), and only the triangles within h that it does not serve go on through
-  :func:`_core`;
-- atan2 is this module's own (:func:`_atan2`, 2 ulp, without libm's data-dependent branches);
+  distance) is formed in batches too (:func:`_frame_batch`, one vector loop), and then the rest of
+  the sub-triangle form (:func:`_interval_batch`: :func:`_core` in its branch-free form, one
+  compiled copy per kernel); a batch with few triangles within h, and a triangle whose atan2 or
+  log needs libm, go through :func:`_core` one by one;
+- atan2 and log are this module's own (:func:`_atan2`, 2 ulp, :func:`_log`, 1 ulp, without libm's
+  data-dependent branches, so that the batch loops vectorise);
 - the per-triangle pieces are always inlined (``jit.inlined``), so that a triangle is one body;
 - no fast-math flag, so LLVM fuses no multiply and add on its own and every copy of a piece rounds
   alike (``jit``); the kernel polynomials and the moment recurrences fuse by name (:func:`_fma`).
@@ -168,8 +169,8 @@ def _tables():
     NB = np.zeros(nk, np.int64)
     MAXP = np.zeros(nk, np.int64)
     ODD = np.zeros(nk, np.int64)
-    GR = np.zeros((nk, 2, _NPOW))  # G_R polynomial per piece
-    GW = np.zeros((nk, 2, _NPOW))
+    GR = np.zeros((nk, 2, _NPOW + 1))  # G_R polynomial per piece (a last zero: 10 coefficients, as KPR)
+    GW = np.zeros((nk, 2, _NPOW + 1))
     GRI = np.zeros((nk, 2))
     GRD = np.zeros((nk, 2, _NPOW))  # slot-folded coefficients: piece p minus piece p+1
     GWD = np.zeros((nk, 2, _NPOW))
@@ -184,7 +185,7 @@ def _tables():
         nb = len(br)
         NB[kid], MAXP[kid], ODD[kid], F1[kid] = nb, maxp, int(odd), f1
         BR2[kid, :nb] = br ** 2
-        GR[kid, :nb], GW[kid, :nb], GRI[kid, :nb] = gR, gW, gRi
+        GR[kid, :nb, :_NPOW], GW[kid, :nb, :_NPOW], GRI[kid, :nb] = gR, gW, gRi
         for p in range(nb):
             GRD[kid, p] = gR[p] - (gR[p + 1] if p + 1 < nb else 0.0)
             GWD[kid, p] = gW[p] - (gW[p + 1] if p + 1 < nb else 0.0)
@@ -244,10 +245,8 @@ QUADRATURE = np.array([
 #: the split cannot take (_B_REDO). Every other candidate goes BATCH at a time through
 #: :func:`_frame_batch`, in rows of BATCH doubles after those (from row _T_U of BATCH): its corners
 #: relative to x, the tie-break flags, its frame (normal, uu, r, d, umin2, per
-#: edge t0, t1, |height|, l, then dist^2), and for a one-piece even kernel (poly6) its edges'
-#: intervals folded into its products and sums (:func:`_interval_batch`: PR, PI and their octant
-#: sum, QR, QI and theirs, the two moment sums, entered), the two angles, and the triangle's R_t,
-#: its ∫ W dA and whether those are final (not where an angle needs libm).
+#: edge t0, t1, |height|, l, then dist^2), and its R_t, its ∫ W dA and whether those are final
+#: (:func:`_interval_batch`; not final where an atan2 or a log needs libm).
 #: BATCH is a multiple of every vector width (8 doubles with AVX-512) and small, since a particle with a
 #: few triangles pays for a whole batch (the thin-plate case: 1.04 at 8, 1.34 at 16, bench_ab)
 BATCH = 8
@@ -256,12 +255,11 @@ _B_U, _B_E, _B_K, _B_OK, _B_RQ, _B_SW, _B_N, _B_X, _B_Y, _B_REDO = 0, 9, 15, 16,
 _T_U = 25 * BALL // BATCH
 _T_LT, _T_N, _T_UU, _T_R, _T_D, _T_UMIN2, _T_EDGE, _T_D2, _T_IV = (_T_U + k for k in (9, 12, 15, 18, 21, 22, 23, 35,
                                                                                      36))
-_B_ROWS = _T_IV + 14
+_B_ROWS = _T_IV + 3
 #: a frame batch with at most this many triangles within h takes _core one by one instead of the
 #: interval batch, which costs about as much as three of them (bench_ab: the thin-plate case 0.81 at
 #: 3 against the batch always, bunny and spot at h = 1 edge 0.96 and 0.93, at 4 edges 0.99)
 _FEW_LANES = 3
-_NO_BATCH = np.zeros(1)
 
 #: a triangle's solid angle from the Van Oosterom-Strackee atan2 is trusted when its error bound is
 #: below about 1e-13 (|num, den| against the operands' size, see _in_ball_batch); near an edge it is not
@@ -330,7 +328,7 @@ def _moments(A, B, rA, rB, c2, ell, d2, dk1, kid, p):
 
 
 @inlined_unchecked
-def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi, odd):
+def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi, odd, lanes):
     """One sub-triangle (foot, a_i, a_j), signed by ell_s != 0, on the part of its edge inside the
     ball of radius b (b2 = b^2) of kernel piece p.
 
@@ -403,13 +401,9 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi, odd
     X = xA * xB + yA * yB
     Y = yB * xA - yA * xB
     dk1 = 0.0
-    if odd and ok:  # Delta asinh(t / c), without cancellation (odd = _ODD[kid] != 0: a False folds it away)
-        if A >= 0.0:
-            dk1 = math.log((B + rB) / (A + rA))
-        elif B <= 0.0:
-            dk1 = math.log((rA - A) / (rB - B))
-        else:
-            dk1 = math.log((B + rB) * (rA - A) / c2)
+    if odd:  # Delta asinh(t / c) as the log of a ratio without cancellation (an even kernel folds it away)
+        g = (B + rB) / (A + rA) if A >= 0.0 else ((rA - A) / (rB - B) if B <= 0.0 else (B + rB) * (rA - A) / c2)
+        dk1 = _log_lanes(g) if lanes else _log(g)
     sR, sW = _moments(A, B, rA, rB, c2, l, d2, dk1, kid, p)
     sig = -1.0 if ell_s < 0.0 else 1.0
     Y = sig * Y
@@ -448,6 +442,21 @@ _ATAN_TABLE = np.array([_double_double(_atan_decimal(Decimal(k) / 64)) for k in 
 with localcontext() as _ctx:
     _ctx.prec = 50
     (_PI2_HI, _PI2_LO), (_PI_HI, _PI_LO) = (_double_double(m * _atan_decimal(Decimal(1))) for m in (2, 4))
+
+
+def _ln2_parts():
+    """log 2 as hi + lo, hi with its low 32 bits zero (so that e hi is exact for every exponent e)."""
+    with localcontext() as ctx:
+        ctx.prec = 50
+        ln2 = Decimal(2).ln()
+        hi = float((np.array([float(ln2)]).view(np.uint64) & np.uint64(0xFFFFFFFF00000000)).view(np.float64)[0])
+        return hi, float(ln2 - Decimal(hi))
+
+
+# 2 / (2k + 3), k = 0..9: log(1 + f) = 2 s + s^3 sum_k 2 s^2k / (2k + 3), for _log_reduced
+_LOG_SERIES = np.array([2.0 / (2 * k + 3) for k in range(10)])
+_SQRT2 = math.sqrt(2.0)
+_LN2_HI, _LN2_LO = _ln2_parts()
 
 
 @inlined_unchecked
@@ -522,6 +531,63 @@ def _unwrap(PR, PI, est):
 
 
 @intrinsic
+def _float_bits(typingctx, x):
+    """The bits of a double, as an int64."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.int64))
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, i):
+    """The double with the bits of an int64."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(types.float64))
+    return types.float64(types.int64), codegen
+
+
+@inlined_unchecked
+def _log_reduced(x):
+    """log(x) for a positive normal x, to 1 ulp of numpy's (in the tests), without a call:
+    x = 2^e m with m in [sqrt(1/2), sqrt(2)) from its bits, log m = 2 atanh(s), s = (m - 1) / (m + 1)
+    (m - 1 is exact, so a ratio near 1 keeps its digits), ten terms of the series (|s| < 0.172),
+    and e log 2 in two parts (the first times e exact)."""
+    bits = _float_bits(x)
+    e = (bits >> 52) - 1023
+    m = _bits_float((bits & 0xFFFFFFFFFFFFF) | 0x3FF0000000000000)
+    big = m > _SQRT2
+    m = 0.5 * m if big else m
+    e = e + 1 if big else e
+    f = m - 1.0
+    s = f / (2.0 + f)
+    z = s * s
+    series = _LOG_SERIES[9]
+    for k in range(8, -1, -1):
+        series = _fma(series, z, _LOG_SERIES[k])
+    # log(1 + f) = 2 s + s z series = f - (f^2 / 2 - s (f^2 / 2 + z series)): f exact, the rest a
+    # correction of half its size, so that the rounding of s costs a fraction of an ulp
+    hfsq = 0.5 * f * f
+    ef = float(e)
+    return _fma(ef, _LN2_HI, f - (hfsq - _fma(s, _fma(z, series, hfsq), ef * _LN2_LO)))
+
+
+@inner
+def _log(x):
+    """log by :func:`_log_reduced`; zero, negative, subnormal, infinite and NaN x go to libm."""
+    if not (2.2250738585072014e-308 <= x <= 1.7976931348623157e308):
+        return math.log(x)
+    return _log_reduced(x)
+
+
+@inlined_unchecked
+def _log_lanes(x):
+    """:func:`_log` without calls, for a batch loop to vectorise: NaN where that one calls libm."""
+    ok = 2.2250738585072014e-308 <= x <= 1.7976931348623157e308
+    v = _log_reduced(x if ok else 1.0)
+    return v if ok else np.nan
+
+
+@intrinsic
 def _fma(typingctx, a, b, c):
     """a * b + c with one rounding (LLVM's fma intrinsic): the same bits in every copy of the code
     that uses it, where letting LLVM fuse on its own would not be."""
@@ -532,10 +598,17 @@ def _fma(typingctx, a, b, c):
 
 @inlined
 def _poly(kid, tab, p, r):
-    out = 0.0
-    for m in range(tab.shape[2] - 1, -1, -1):
-        out = _fma(out, r, tab[kid, p, m])
-    return out
+    """sum_m tab[kid, p, m] r^m over the 10 coefficients of a radial table, by Horner, written out
+    (LLVM left some such loops rolled inside the interval batch's loop, which then does not vectorise)."""
+    out = _fma(tab[kid, p, 9], r, tab[kid, p, 8])
+    out = _fma(out, r, tab[kid, p, 7])
+    out = _fma(out, r, tab[kid, p, 6])
+    out = _fma(out, r, tab[kid, p, 5])
+    out = _fma(out, r, tab[kid, p, 4])
+    out = _fma(out, r, tab[kid, p, 3])
+    out = _fma(out, r, tab[kid, p, 2])
+    out = _fma(out, r, tab[kid, p, 1])
+    return _fma(out, r, tab[kid, p, 0])
 
 
 # ---------------------------------------------------------------------------------------
@@ -641,20 +714,17 @@ def _span(el_0, el_1, el_2):
     return 0.0 if el_0 < 0.0 or el_1 < 0.0 or el_2 < 0.0 else -1.0
 
 
-@inlined_unchecked
-def _one_piece_outside(kid, d, ad, sgn, O):
-    """A one-piece kernel's constant radial parts over the angle O outside its ball: (R, W)."""
-    return ((-d * (_GRSUM[kid] - _poly(kid, _GR, np.int64(0), ad)) + sgn * _GRI[kid, 0] * (1.0 - ad)) * O,
-            (_GWSUM[kid] - _poly(kid, _GW, np.int64(0), ad)) * O)
-
-
 @inlined
-def _fold_edge(PR, PI, eP, QR, QI, eQ, mR, sW, entered, psi, phi, X, Y, PX, PY, eo, rr, ww):
-    """One edge's interval (:func:`_interval`) folded into its triangle's products and sums: X + iY
-    into PR + iPI, its octant into eP and its moments into mR and sW where ``psi`` (the edge enters
-    the ball), PX + iPY into QR + iQI and eo into eQ where ``phi`` (the outside angle is needed).
-    Selects, not branches, so that a batch loop around it stays one vector body; :func:`_core` and
-    :func:`_interval_batch` both fold through it, so that every triangle rounds alike."""
+def _fold_edge(el, ad, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi, odd, lanes, PR, PI, eP, QR, QI, eQ, mR, sW,
+               entered):
+    """Edge i -> j's interval (:func:`_interval`) folded into its triangle's products and sums: X + iY
+    into PR + iPI, its octant into eP and its moments into mR and sW where the edge enters the
+    ball, PX + iPY into QR + iQI and its octant into eQ where the outside angle is needed; an edge
+    whose line holds the foot (el = 0) adds nothing. Selects, not branches, so that a batch loop
+    around it stays one vector body."""
+    ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ad, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi, odd, lanes)
+    psi = el != 0.0 and ok
+    phi = el != 0.0 and need_phi
     QR, QI, eQ = (QR * PX - QI * PY, QR * PY + QI * PX, eQ + eo) if phi else (QR, QI, eQ)
     PR, PI = (PR * X - PI * Y, PR * Y + PI * X) if psi else (PR, PI)
     eP = eP + _octant(X, Y) if psi else eP
@@ -663,100 +733,71 @@ def _fold_edge(PR, PI, eP, QR, QI, eQ, mR, sW, entered, psi, phi, X, Y, PX, PY, 
     return PR, PI, eP, QR, QI, eQ, mR, sW, entered or psi
 
 
-@inlined
+@inlined_unchecked
+def _piece(uu0, uu1, uu2, r0, r1, r2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2, el_2, kid, p,
+           need_phi, odd, lanes, sgn, ad, span, R, Wt):
+    """Kernel piece p's part of :func:`_core`: its three edges' intervals, the Psi terms added to R and
+    Wt, and the angle outside its ball (0 unless ``need_phi``)."""
+    bb2 = _BR2[kid, p]
+    bb = _BR[kid, p]
+    acc = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
+    acc = _fold_edge(el_0, ad_0, t0_0, t1_0, uu0, uu1, r0, r1, bb2, bb, kid, p, need_phi, odd, lanes, *acc)
+    acc = _fold_edge(el_1, ad_1, t0_1, t1_1, uu1, uu2, r1, r2, bb2, bb, kid, p, need_phi, odd, lanes, *acc)
+    PR, PI, eP, QR, QI, eQ, mR, sW, entered = _fold_edge(el_2, ad_2, t0_2, t1_2, uu2, uu0, r2, r0, bb2, bb, kid, p,
+                                                         need_phi, odd, lanes, *acc)
+    if entered:
+        psi = _unwrap_lanes(PR, PI, eP) if lanes else _unwrap(PR, PI, eP)  # sum of sig * Delta Psi
+        if odd:
+            R += sgn * (_poly(kid, _KPR, p, ad) * psi + mR)
+            Wt += _poly(kid, _KPW, p, ad) * psi + sW
+        else:
+            R += sgn * (_GRID[kid, p] * psi + mR)
+            Wt += sW
+    phi = 0.0
+    if need_phi:  # the angle outside this piece's ball, summed over the sub-triangles
+        phi = span
+        if entered or span < 0.0:
+            phi = _unwrap_lanes(QR, QI, eQ) if lanes else _unwrap(QR, QI, eQ)
+    return R, Wt, phi
+
+
+@inlined_unchecked
 def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2, ad_2,
-          el_2, kid, side, buf, q):
-    """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`; with q >= 0 its
-    edges' products, sums and angles are read from lane q of ``buf`` (:func:`_interval_batch`; an
-    angle the batch left NaN is computed here), else computed here."""
+          el_2, kid, side, lanes):
+    """(R_t, ∫_t W dA in units of h) of a triangle within h, from its :func:`_frame`. ``lanes`` (a
+    literal) True: the form that :func:`_interval_batch` vectorises, where the kernel is a constant
+    and LLVM turns every branch into a select; its atan2 and log give NaN where those of the
+    scalar form call libm, and the same bits elsewhere, so that a triangle rounds alike in both."""
     ad = abs(d)
-    if ad >= 1.0:  # the plane beyond h (a distance within h by rounding only)
-        return 0.0, 0.0
     sgn = _plane_sign(d, umin2, side)
     d = sgn * ad
     nb = _NB[kid]
     odd = _ODD[kid] != 0
     umax2 = max(uu0, uu1, uu2)
-    pt = 0
-    if nb == 2 and ad >= 0.5:
-        pt = 1
+    pt = 1 if nb == 2 and ad >= 0.5 else 0
     # outside angles: needed only where some corner lies outside the piece's ball
     need_last = umax2 >= _BR2[kid, nb - 1]
     need_inner = nb == 2 and pt == 0 and umax2 >= _BR2[kid, 0]
-    els = (el_0, el_1, el_2)
-    ads = (ad_0, ad_1, ad_2)
-    t0s = (t0_0, t0_1, t0_2)
-    t1s = (t1_0, t1_1, t1_2)
-    uus = (uu0, uu1, uu2, uu0)
-    rs = (r0, r1, r2, r0)
     span = _span(el_0, el_1, el_2)
-    R = 0.0
-    Wt = 0.0
-    sphi0 = 0.0
-    sphi1 = 0.0
-    for p in range(nb - 1, -1, -1):
-        bb2 = _BR2[kid, p]
-        bb = _BR[kid, p]
-        need_phi = need_last if p == nb - 1 else need_inner
-        PR = 1.0
-        PI = 0.0
-        eP = 0.0
-        QR = 1.0
-        QI = 0.0
-        eQ = 0.0
-        mR = 0.0
-        sW = 0.0
-        entered = False
-        if q >= 0:  # the three edges' products, from the batch (_interval_batch)
-            o = _T_IV * BATCH + q
-            PR, PI, eP = buf[o], buf[o + BATCH], buf[o + 2 * BATCH]
-            QR, QI, eQ = buf[o + 3 * BATCH], buf[o + 4 * BATCH], buf[o + 5 * BATCH]
-            mR, sW, entered = buf[o + 6 * BATCH], buf[o + 7 * BATCH], buf[o + 8 * BATCH] != 0.0
-        # the three edges in one loop over homogeneous tuples: one inlined copy of _interval (LLVM
-        # unrolls the loop), not three for numba to type
-        for e in range(3 if q < 0 else 0):
-            el = els[e]
-            if el == 0.0:
-                continue
-            ok, X, Y, PX, PY, eo, rr, ww = _interval(el, ads[e], t0s[e], t1s[e], uus[e], uus[e + 1], rs[e],
-                                                     rs[e + 1], bb2, bb, kid, p, need_phi, odd)
-            PR, PI, eP, QR, QI, eQ, mR, sW, entered = _fold_edge(PR, PI, eP, QR, QI, eQ, mR, sW, entered, ok,
-                                                                 need_phi, X, Y, PX, PY, eo, rr, ww)
-        if entered:
-            psi = buf[(_T_IV + 9) * BATCH + q] if q >= 0 else np.nan  # the batch's, where it has one
-            if psi != psi:
-                psi = _unwrap(PR, PI, eP)  # sum over sub-triangles of sig * Delta Psi
-            if odd:
-                R += sgn * (_poly(kid, _KPR, p, ad) * psi + mR)
-                Wt += _poly(kid, _KPW, p, ad) * psi + sW
-            else:
-                R += sgn * (_GRID[kid, p] * psi + mR)
-                Wt += sW
-        if need_phi:  # the angle outside this piece's ball, summed over the sub-triangles
-            if entered or span < 0.0:
-                phi = buf[(_T_IV + 10) * BATCH + q] if q >= 0 else np.nan
-                if phi != phi:
-                    phi = _unwrap(QR, QI, eQ)
-            else:
-                phi = span
-            if p == 0:
-                sphi0 = phi
-            else:
-                sphi1 = phi
+    # the pieces written out, outer first (a loop over two is one that LLVM would not unroll in the batch)
+    R, Wt, phi_last = _piece(uu0, uu1, uu2, r0, r1, r2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
+                             ad_2, el_2, kid, nb - 1, need_last, odd, lanes, sgn, ad, span, 0.0, 0.0)
+    sphi0 = phi_last
+    sphi1 = phi_last
+    if nb == 2:
+        R, Wt, sphi0 = _piece(uu0, uu1, uu2, r0, r1, r2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
+                              ad_2, el_2, kid, np.int64(0), need_inner, odd, lanes, sgn, ad, span, R, Wt)
     # constant radial parts over the angles outside the balls
     if nb == 1:
         if need_last:
-            dR, dW = _one_piece_outside(kid, d, ad, sgn, sphi0)
-            R += dR
-            Wt += dW
+            R += (-d * (_GRSUM[kid] - _poly(kid, _GR, np.int64(0), ad)) + sgn * _GRI[kid, 0] * (1.0 - ad)) * sphi0
+            Wt += (_GWSUM[kid] - _poly(kid, _GW, np.int64(0), ad)) * sphi0
     else:
         O1 = sphi1 if need_last else 0.0
-        gri_l = _GRI[kid, nb - 1]
-        ndG_one = -d * (_GRSUM[kid] + gri_l)
         ndG_pt = -d * _poly(kid, _GR, pt, ad) - sgn * _GRI[kid, pt]
         GW_pt = _poly(kid, _GW, pt, ad)
         if need_last:
-            R += (ndG_one - ndG_pt) * O1
+            R += (-d * (_GRSUM[kid] + _GRI[kid, nb - 1]) - ndG_pt) * O1
             Wt += (_GWSUM[kid] - GW_pt) * O1
         if pt == 0:
             O0 = sphi0 if need_inner else 0.0
@@ -764,6 +805,8 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
                 ndG_1 = -d * _poly(kid, _GR, np.int64(1), ad) - sgn * _GRI[kid, 1]
                 R += (ndG_1 - ndG_pt) * (O0 - O1)
                 Wt += (_poly(kid, _GW, np.int64(1), ad) - GW_pt) * (O0 - O1)
+    if ad >= 1.0:  # the plane beyond h (a distance within h by rounding only)
+        return 0.0, 0.0
     return R, Wt
 
 
@@ -784,7 +827,7 @@ def _tri(x0, x1, x2, a0, a1, a2, b0, b1, b2, c0, c1, c2, invh, kid, side, lt01, 
     if not dist2 < 1.0:  # beyond h, or degenerate (NaN)
         return 0.0, 0.0, 0.0, 0.0, 0.0, dist2
     R, Wt = _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
-                  ad_2, el_2, kid, side, _NO_BATCH, np.int64(-1))
+                  ad_2, el_2, kid, side, False)
     return R, Wt, n0, n1, n2, dist2
 
 
@@ -956,75 +999,25 @@ def _frame_batch(buf):
         buf[_T_D2 * BATCH + q] = dist2
 
 
-@inlined
-def _batch_interval(buf, q, e, f, b2, b, kid, need_phi, PR, PI, eP, QR, QI, eQ, mR, sW, entered):
-    """Edge e -> f of the framed triangle in lane q (:func:`_interval`) folded into the triangle's
-    products and sums by :func:`_fold_edge`, as :func:`_core` folds them."""
-    o = (_T_EDGE + 4 * e) * BATCH + q
-    el = buf[o + 3 * BATCH]
-    ok, X, Y, PX, PY, eo, rr, ww = _interval(
-        el, buf[o + 2 * BATCH], buf[o], buf[o + BATCH], buf[(_T_UU + e) * BATCH + q],
-        buf[(_T_UU + f) * BATCH + q], buf[(_T_R + e) * BATCH + q], buf[(_T_R + f) * BATCH + q], b2, b, kid,
-        np.int64(0), need_phi, False)
-    use = el != 0.0  # the foot on this edge's line: the edge adds nothing
-    return _fold_edge(PR, PI, eP, QR, QI, eQ, mR, sW, entered, use and ok, use and need_phi, X, Y, PX, PY, eo, rr,
-                      ww)
-
-
 @inner
 def _interval_batch(buf, kid, side):
-    """For a kernel of one even piece (poly6): the rest of :func:`_core` for each of the BATCH framed
-    triangles in ``buf``, into its interval rows: the three edges (:func:`_batch_interval`) folded
-    into the triangle's products and sums (PR, PI, their octant sum, QR, QI, theirs, the two moment
-    sums, entered), the two angles, and its R_t, ∫ W dA and whether those are final (not where an
-    angle needs libm's atan2), in one loop that LLVM vectorises (no log: the kernel has no odd
-    powers). All BATCH lanes, as :func:`_frame_batch`; lanes whose triangle lies beyond h are
-    computed and ignored."""
-    b2 = _BR2[kid, 0]
-    b = _BR[kid, 0]
+    """:func:`_core` (its ``lanes`` form) of each of the BATCH framed triangles in ``buf``, into its
+    interval rows: R_t, ∫ W dA, and whether those are final (not NaN, where an atan2 or a log needs
+    libm: the caller's scalar _core then takes the lane). One loop that LLVM vectorises, since
+    ``kid`` is a literal here (one compiled copy per kernel). All BATCH lanes, as
+    :func:`_frame_batch`; lanes whose triangle lies beyond h are computed and ignored."""
     for q in range(BATCH):
-        need_phi = max(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q]) >= b2
-        acc = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, False)
-        acc = _batch_interval(buf, q, np.int64(0), np.int64(1), b2, b, kid, need_phi, *acc)
-        acc = _batch_interval(buf, q, np.int64(1), np.int64(2), b2, b, kid, need_phi, *acc)
-        PR, PI, eP, QR, QI, eQ, mR, sW, entered = _batch_interval(buf, q, np.int64(2), np.int64(0), b2, b, kid,
-                                                                  need_phi, *acc)
-        w = _T_IV * BATCH + q
-        buf[w] = PR
-        buf[w + BATCH] = PI
-        buf[w + 2 * BATCH] = eP
-        buf[w + 3 * BATCH] = QR
-        buf[w + 4 * BATCH] = QI
-        buf[w + 5 * BATCH] = eQ
-        buf[w + 6 * BATCH] = mR
-        buf[w + 7 * BATCH] = sW
-        buf[w + 8 * BATCH] = 1.0 if entered else 0.0
-        psi = _unwrap_lanes(PR, PI, eP)
-        phi = _unwrap_lanes(QR, QI, eQ)
-        buf[w + 9 * BATCH] = psi
-        buf[w + 10 * BATCH] = phi
-        # the rest of _core, for this one-piece kernel, with the same operations in the same order
-        d = buf[_T_D * BATCH + q]
-        ad = abs(d)
-        sgn = _plane_sign(d, buf[_T_UMIN2 * BATCH + q], side)
-        d = sgn * ad
         e = _T_EDGE * BATCH + q
-        span = _span(buf[e + 3 * BATCH], buf[e + 7 * BATCH], buf[e + 11 * BATCH])
-        R = 0.0
-        Wt = 0.0
-        if entered:
-            R += sgn * (_GRID[kid, 0] * psi + mR)
-            Wt += sW
-        outside = entered or span < 0.0
-        if need_phi:
-            dR, dW = _one_piece_outside(kid, d, ad, sgn, phi if outside else span)
-            R += dR
-            Wt += dW
-        # final unless an angle needs libm's atan2 (NaN here): _core then takes the lane
-        final = (psi == psi or not entered) and (phi == phi or not (need_phi and outside))
-        buf[w + 11 * BATCH] = R if ad < 1.0 else 0.0
-        buf[w + 12 * BATCH] = Wt if ad < 1.0 else 0.0
-        buf[w + 13 * BATCH] = 1.0 if final else 0.0
+        R, Wt = _core(buf[_T_UU * BATCH + q], buf[(_T_UU + 1) * BATCH + q], buf[(_T_UU + 2) * BATCH + q],
+                      buf[_T_R * BATCH + q], buf[(_T_R + 1) * BATCH + q], buf[(_T_R + 2) * BATCH + q],
+                      buf[_T_D * BATCH + q], buf[_T_UMIN2 * BATCH + q], buf[e], buf[e + BATCH], buf[e + 2 * BATCH],
+                      buf[e + 3 * BATCH], buf[e + 4 * BATCH], buf[e + 5 * BATCH], buf[e + 6 * BATCH],
+                      buf[e + 7 * BATCH], buf[e + 8 * BATCH], buf[e + 9 * BATCH], buf[e + 10 * BATCH],
+                      buf[e + 11 * BATCH], np.int64(kid), side, True)
+        w = _T_IV * BATCH + q
+        buf[w] = R
+        buf[w + BATCH] = Wt
+        buf[w + 2 * BATCH] = 1.0 if R == R and Wt == Wt else 0.0
 
 
 @inner
@@ -1100,7 +1093,6 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     # (_add_batch); the others, and the split's rejects, are framed in batches (_frame_batch), then
     # those within h go through _core
     even = _EVEN[kid] != 0
-    vec = even and _NB[kid] == 1 and _ODD[kid] == 0  # the intervals in batches too (_interval_batch)
     buf = _batch_buffer()
     nb = 0
     ni = 0
@@ -1119,21 +1111,24 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                 for r, v in enumerate((4.0, 0.0, 0.0, 5.0, 0.0, 0.0, 4.0, 1.0, 0.0)):
                     buf[(_T_U + r) * BATCH + q] = v
             _frame_batch(buf)
-            lanes = vec  # the rest of the form in the interval batch, unless few lanes would use it
-            if vec:
-                within = 0
-                for q in range(nb):
-                    within += buf[_T_D2 * BATCH + q] < 1.0
-                lanes = within > _FEW_LANES
-            if lanes:
-                _interval_batch(buf, kid, side)
+            within = 0  # the rest of the form in the interval batch, unless few lanes would use it
+            for q in range(nb):
+                within += buf[_T_D2 * BATCH + q] < 1.0
+            lanes = within > _FEW_LANES
+            if lanes:  # a literal kernel id each, for LLVM to fold its tables into the loop
+                if kid == 0:
+                    _interval_batch(buf, 0, side)
+                elif kid == 1:
+                    _interval_batch(buf, 1, side)
+                else:
+                    _interval_batch(buf, 2, side)
             for q in range(nb):
                 dist2 = buf[_T_D2 * BATCH + q]
                 if dist2 < best:  # (a degenerate triangle's NaN is never taken)
                     best = dist2
                 if not dist2 < 1.0:  # beyond h, or degenerate
                     continue
-                o = (_T_IV + 11) * BATCH + q
+                o = _T_IV * BATCH + q
                 e = _T_EDGE * BATCH + q
                 if lanes and buf[o + 2 * BATCH] != 0.0:  # the batch's whole answer
                     r, wt = buf[o], buf[o + BATCH]
@@ -1143,8 +1138,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
                                   buf[(_T_R + 2) * BATCH + q], buf[_T_D * BATCH + q], buf[_T_UMIN2 * BATCH + q],
                                   buf[e], buf[e + BATCH], buf[e + 2 * BATCH], buf[e + 3 * BATCH], buf[e + 4 * BATCH],
                                   buf[e + 5 * BATCH], buf[e + 6 * BATCH], buf[e + 7 * BATCH], buf[e + 8 * BATCH],
-                                  buf[e + 9 * BATCH], buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side, buf,
-                                  q if lanes else -1)
+                                  buf[e + 9 * BATCH], buf[e + 10 * BATCH], buf[e + 11 * BATCH], kid, side, False)
                 R += r
                 g0 -= wt * buf[_T_N * BATCH + q]
                 g1 -= wt * buf[(_T_N + 1) * BATCH + q]
