@@ -1,13 +1,15 @@
 """The runtime's targets (issue 11), each as a ratio against the exact reference measured in the same run.
 
-    python benchmarks/bench_runtime.py [--quick] [--threads 2] [--out DIR] [--only NAME ...]
+    python benchmarks/bench_runtime.py [--quick] [--threads 2] [--out DIR] [--only NAME ...] [--kernel poly6]
 
 Sections (``--only`` picks some): ``box`` (box container, h = 0.05, scene tables: particles within h
 of one wall, of an edge, of a corner, and a uniform 10^6 tank), ``real`` (bunny and spot at h = 1
 and 4 mean edges, generic tables: error and time per band particle), ``exact`` (fandisk and plates
 of thickness h/3 and h/6, corners included: max error), ``memory`` (10^7 particles: peak memory
 above the input and output arrays), ``compile`` (first call in a fresh numba cache and with the
-cache), ``tank`` (a 10 m x 5 m x 3 m tank at h = 5 mm: prepare, build, evaluate). Results go to
+cache), ``tank`` (a 10 m x 5 m x 3 m tank at h = 5 mm: prepare, build, evaluate). ``--kernel``
+(poly6, cubic or wendland) is the kernel of the ``real`` and ``exact`` sections (and of their
+reference); the others use poly6. Results go to
 stdout as Markdown and to DIR/bench_runtime.json. The machine is shared: compare ratios, not
 absolute figures, across runs. The band particles' times and the reference's are the best of
 rounds that alternate between them (:func:`interleaved_best`); the real meshes' one-thread time
@@ -35,6 +37,8 @@ from sphprep.runtime.boundary import Boundary, path_shares
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 rows: list[dict] = []
+#: the kernel of the real and exact sections (--kernel)
+KERNEL = "poly6"
 
 
 def best_time(fn, repeat=3):
@@ -112,6 +116,10 @@ def band_points(mesh, h, n, seed=0):
     return np.ascontiguousarray(pts + mesh.face_normals[fid] * rng.uniform(-h, h, n)[:, None])
 
 
+def _kernel_note():
+    return "" if KERNEL == "poly6" else f" ({KERNEL})"
+
+
 def real_section(quick, threads):
     for name in ("bunny.off", "spot.ply"):
         path = SHARED / name
@@ -123,8 +131,8 @@ def real_section(quick, threads):
         for mult in (1.0, 4.0):
             h = mult * edge
             sc = prepare_mesh(path, h=h)
-            b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=threads)
-            ref = Reference(sc.vertices, sc.faces, h)
+            b = Boundary(sc, sphprep.default_tables(KERNEL, h=h), threads=threads)
+            ref = Reference(sc.vertices, sc.faces, h, KERNEL)
             p = band_points(trimesh.Trimesh(sc.vertices, sc.faces, process=False), h, 2000 if quick else 20000)
             # the same particles sorted by cell of side h, as an SPH code's neighbour search keeps them
             key = np.floor((p - p.min(axis=0)) / h).astype(np.int64) @ np.array([1 << 42, 1 << 21, 1])
@@ -136,9 +144,9 @@ def real_section(quick, threads):
             g = b.evaluate(sub)
             want, wgrad = ref.evaluate(sub)
             us = t / len(p) * 1e6
-            b1 = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=1)
+            b1 = Boundary(sc, sphprep.default_tables(KERNEL, h=h), threads=1)
             (t1,) = interleaved_best([lambda: b1.evaluate(p)], rounds=2 if quick else 5)
-            report("real", f"{name} h = {mult:g} edges", us_per_band_particle=us, reference_us=tr * 1e6,
+            report("real", f"{name} h = {mult:g} edges{_kernel_note()}", us_per_band_particle=us, reference_us=tr * 1e6,
                    us_one_thread=t1 / len(p) * 1e6, ratio_one_thread=tr / (t1 / len(p)),
                    ratio=tr * 1e6 / us, us_sorted_by_cell=t_sorted / len(p) * 1e6, max_error=float(np.abs(g.gamma - want).max()),
                    max_grad_error_h=float(np.abs(g.gradient - wgrad).max() * h),
@@ -156,13 +164,13 @@ def exact_section(quick, threads):
         cases.append((f"plate h/{frac} (corners incl.)", trimesh.creation.box(bounds=[[0, 0, 0], [3, 3, h / frac]]), h))
     for name, mesh, h in cases:
         sc = prepare_mesh(mesh, h=h)
-        b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=threads)
-        ref = Reference(sc.vertices, sc.faces, h)
+        b = Boundary(sc, sphprep.default_tables(KERNEL, h=h), threads=threads)
+        ref = Reference(sc.vertices, sc.faces, h, KERNEL)
         p = band_points(trimesh.Trimesh(sc.vertices, sc.faces, process=False), h, 1500 if quick else 6000)
         p = np.vstack([p, sc.vertex_position + np.random.default_rng(1).normal(0, 0.3 * h, sc.vertex_position.shape)])
         r = b.evaluate(p)
         want, wgrad = ref.evaluate(p)
-        report("exact", name, max_error=float(np.abs(r.gamma - want).max()),
+        report("exact", name + _kernel_note(), max_error=float(np.abs(r.gamma - want).max()),
                max_grad_error_h=float(np.abs(r.gradient - wgrad).max() * h),
                exact_share=path_shares(b.diagnostics(p)["path"])["exact"])
 
@@ -279,7 +287,10 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--out", default="out/bench-runtime")
     ap.add_argument("--only", nargs="*", choices=sorted(SECTIONS))
+    ap.add_argument("--kernel", default="poly6", choices=["poly6", "cubic", "wendland"])
     args = ap.parse_args(argv)
+    global KERNEL
+    KERNEL = args.kernel
     print("| section | case | figures |\n| --- | --- | --- |")
     machine_section(args.quick, args.threads)
     for name in args.only or SECTIONS:
