@@ -357,6 +357,47 @@ def test_atan2_within_two_ulp_of_libm():
     assert np.array_equal(fast[~special], out[~special])
 
 
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_batch_form_rounds_as_the_scalar_form(kernel):
+    """_core's branch-free form (the one the interval batch vectorises) and its scalar form give the
+    same bits for every triangle, since the two triangles of an edge may take different ones and
+    their large terms must cancel: random triangles across the ball, small ones near a corner or an
+    edge of it, and points almost on the plane or on an edge's line (where d or l round to tiny)."""
+    import numba
+
+    kid = ep.kernel_id(kernel)
+
+    @numba.njit
+    def both(U, out):
+        for i in range(U.shape[0]):
+            u = U[i]
+            f = ep._frame(u[0], u[1], u[2], u[3], u[4], u[5], u[6], u[7], u[8], True, False, True)
+            args = f[3:23]
+            out[i, 0], out[i, 1] = ep._core(*args, kid, 1.0, False)
+            out[i, 2], out[i, 3] = ep._core(*args, kid, 1.0, True)
+            out[i, 4] = f[23]
+
+    rng = np.random.default_rng(7 + kid)
+    n = 20_000
+    centre = rng.normal(size=(n, 1, 3)) * rng.uniform(0.0, 1.1, (n, 1, 1))
+    U = centre + rng.normal(size=(n, 3, 3)) * 10.0 ** rng.uniform(-4, 0.3, (n, 1, 1))
+    flat = U[: n // 4].copy()
+    flat[..., 2] = 1e-13 * rng.normal(size=(n // 4, 3))  # the point (nearly) on the plane
+    line = U[n // 4: n // 2].copy()
+    line[:, 1, :] = line[:, 0, :] * -rng.uniform(0.2, 3.0, (n // 4, 1))  # an edge through (nearly) the point
+    line[:, 1, :] += 1e-14 * rng.normal(size=(n // 4, 3))
+    U = np.concatenate([flat, line, U[n // 2:]]).reshape(n, 9)
+    out = np.empty((n, 5))
+    both(U, out)
+    within = out[:, 4] < 1.0
+    assert within.sum() > n // 2
+    scalar, lanes = out[within, :2], out[within, 2:4]
+    nan = np.isnan(lanes).any(axis=1)  # lanes the batch hands to the scalar form
+    assert nan.mean() < 1e-3
+    assert np.all(np.isfinite(scalar))
+    assert np.array_equal(lanes[~nan], scalar[~nan])
+
+
 def test_log_within_one_ulp_of_libm():
     """The exact path's own log (exponent from the bits, atanh series) against numpy's over
     1e-300 .. 1e300, near 1 (the ratios of the odd kernels' Delta asinh: no digits lost there), and
