@@ -784,7 +784,9 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
                              ad_2, el_2, kid, nb - 1, need_last, odd, lanes, sgn, ad, span, 0.0, 0.0)
     sphi0 = phi_last
     sphi1 = phi_last
-    if nb == 2:
+    # the inner piece only where the plane cuts its ball: beyond it (pt = 1) every edge has c2 >= d2 >=
+    # 0.25 = b2, so none enters, and need_inner is False: skipping it changes no bit
+    if nb == 2 and pt == 0:
         R, Wt, sphi0 = _piece(uu0, uu1, uu2, r0, r1, r2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2, t1_2,
                               ad_2, el_2, kid, np.int64(0), need_inner, odd, lanes, sgn, ad, span, R, Wt)
     # constant radial parts over the angles outside the balls
