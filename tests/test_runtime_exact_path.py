@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 
 import meshgen
 from sphprep.facade import boundary_for
@@ -492,3 +493,22 @@ def test_boundary_next_to_the_fuzz_plate_corner():
     want = Reference(PLATE_V, PLATE_F, PLATE_H, "cubic").gamma_solid(PLATE_X)
     assert got.diagnostics["path"][0] == 2
     assert abs(got.gamma_solid[0] - want[0]) < TOL
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_boundary_on_a_curved_mesh_for_every_kernel(kernel):
+    """Every kernel through the whole runtime on an icosphere (each vertex its own cone: the exact
+    path, with the batches full): the model's kernel tag names the kernel, and gamma matches the
+    reference of that kernel to 1e-12 (another kernel's batch would be off by ~1e-2)."""
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    h = 0.3
+    sc = prepare_mesh(mesh, fluid="outside", h=h, kernel=kernel)
+    b = boundary_for(sc)
+    assert b.model.kernel.ndim == 1 + ep.kernel_id(kernel) and b.model.kernel.size == 0
+    rng = np.random.default_rng(5)
+    d = rng.normal(size=(400, 3))
+    P = d / np.linalg.norm(d, axis=1)[:, None] * (1.0 + rng.uniform(-h, h, 400))[:, None]
+    got = b.evaluate(P, diagnostics=True)
+    want = Reference(np.asarray(sc.vertices), np.asarray(sc.faces), h, kernel).gamma_solid(P)
+    assert np.mean(got.diagnostics["path"] == 2) > 0.9
+    assert np.abs(got.gamma_solid - want).max() < TOL

@@ -439,7 +439,7 @@ def _corner_without_table_in_reach(tri, n_cand, faces, vertex_without_table, ver
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
-def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
+def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
                    vertex_pseudonormal, vertex_without_table, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count,
                    tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
                    facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position,
@@ -576,7 +576,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     # beyond h adds exactly 0. Near the surface itself, or with a sum too close to 0 for its
                     # sign to be sure, the particle goes the general way below. No plane test first: on
                     # curved meshes it rules out 2 to 4 % of the candidates, for a dependent load each
-                    R, g0, g1, g2, best_u = triangle_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h, kernel_id,
+                    R, g0, g1, g2, best_u = triangle_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h, kernel,
                                                           1.0)
                     tau2 = surface_tol(x0, x1, x2, h) ** 2
                     if best_u >= 1.0:  # no triangle within h: "none kept" below
@@ -741,7 +741,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     exact = cost > exact_cost * n_kept
 
                 if exact or at_h:
-                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
+                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel, inside)
                     r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
                     break
 
@@ -831,7 +831,7 @@ def evaluate_block(h, kernel_id, exact_cost, vertices, faces, face_facet, face_n
                     g2 += v2 - c2
                     n_res += 1
                 if at_h:  # a cone feature at distance h (to rounding), or a cone that is not the surface: integrate
-                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel_id, inside)
+                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel, inside)
                     r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
                     break
                 if flip:

@@ -83,7 +83,7 @@ from sphprep.errors import SphprepError
 
 from .jit import inlined, inlined_unchecked, inner
 
-__all__ = ["KERNEL_IDS", "kernel_id", "triangle_sum9", "solid_fraction9"]
+__all__ = ["KERNEL_IDS", "kernel_id", "kernel_tag", "triangle_sum9", "solid_fraction9"]
 
 #: kernel name -> id used by the compiled functions
 KERNEL_IDS = {"poly6": 0, "cubic": 1, "wendland": 2}
@@ -113,6 +113,19 @@ def kernel_id(name) -> int:
         raise SphprepError(f"the exact path has no polynomial form for kernel {key!r}; use one of "
                            f"{', '.join(KERNEL_IDS)}")
     return KERNEL_IDS[key]
+
+
+def kernel_tag(name) -> np.ndarray:
+    """The kernel as a type: an empty float64 array of ``1 + kernel_id(name)`` dimensions, which
+    :func:`triangle_sum9` and :func:`solid_fraction9` take for the kernel. numba compiles a caller
+    once for each array type and prunes the branches on ``.ndim`` before it types them, so a
+    process compiles the interval batch of its own kernel only (each other kernel's vectorised
+    copy cost about 1 s of a cold first call, measured), while the tag still travels as a plain
+    array inside the runtime model (a solver's own ``@njit`` loop gets the same)."""
+    return _KERNEL_TAGS[kernel_id(name)]
+
+
+_KERNEL_TAGS = tuple(np.zeros((0,) * (k + 1)) for k in range(len(KERNEL_IDS)))
 
 
 def _pv(c, r):
@@ -1077,7 +1090,7 @@ def _batch_buffer(typingctx):
 
 
 @inner
-def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
+def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kernel, side):
     """(sum R_t, grad gamma' (3), min dist^2 / h^2) over the triangles F[ids[:n_ids]], without the
     solid indicator: a point on a triangle's plane (to rounding) takes the side ``side``, so the
     sum is the value at x only while min dist^2 >= tau^2 (:func:`surface_tol`: x not on the
@@ -1085,6 +1098,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
     of 0 by more than its rounding gives the side: ind = 1 exactly when it is negative."""
     if n_ids == 0:
         return 0.0, 0.0, 0.0, 0.0, np.inf
+    kid = np.int64(kernel.ndim - 1)  # (``kernel``: :func:`kernel_tag`)
     invh = 1.0 / h
     R = 0.0
     g0 = 0.0
@@ -1117,10 +1131,11 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side):
             for q in range(nb):
                 within += buf[_T_D2 * BATCH + q] < 1.0
             lanes = within > _FEW_LANES
-            if lanes:  # a literal kernel id each, for LLVM to fold its tables into the loop
-                if kid == 0:
+            if lanes:  # a literal kernel id, for LLVM to fold its tables into the loop; numba keeps
+                # the tag's own branch only
+                if kernel.ndim == 1:
                     _interval_batch(buf, 0, side)
-                elif kid == 1:
+                elif kernel.ndim == 2:
                     _interval_batch(buf, 1, side)
                 else:
                     _interval_batch(buf, 2, side)
@@ -1268,14 +1283,14 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
 
 
 @inner
-def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
+def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kernel, inside):
     """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x = (x0, x1, x2) from the triangles
     F[ids[:n_ids]] (a superset of those within h is fine) plus the indicator ind = 1 if ``inside``
-    (x in the solid) else 0.  Points within ~1e-11 h of the surface get the continuous two-sided
+    (x in the solid) else 0, for the kernel :func:`kernel_tag`.  Points within ~1e-11 h of the surface get the continuous two-sided
     value (``inside`` is then irrelevant)."""
     ind = 1.0 if inside else 0.0
     side = -1.0 if inside else 1.0
-    R, g0, g1, g2, best = triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kid, side)
+    R, g0, g1, g2, best = triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kernel, side)
     tau = surface_tol(x0, x1, x2, h)
     if best >= tau * tau:
         return ind + R, g0, g1, g2
@@ -1302,9 +1317,9 @@ def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kid, inside):
             else:
                 u0, u1, u2 = _GENERIC[k - 1, 0], _GENERIC[k - 1, 1], _GENERIC[k - 1, 2]
             Rp, gp0, gp1, gp2, bp = triangle_sum9(x0 + s * u0, x1 + s * u1, x2 + s * u2, ids, n_ids, V, F, h,
-                                                  kid, 1.0)
+                                                  kernel, 1.0)
             Rm, gm0, gm1, gm2, bm = triangle_sum9(x0 - s * u0, x1 - s * u1, x2 - s * u2, ids, n_ids, V, F, h,
-                                                  kid, -1.0)
+                                                  kernel, -1.0)
             if bp > clear and bm > clear:
                 # near the surface gamma' lies strictly in (0, 1), so the sign of R is the side: an
                 # offset that crossed a second sheet (a knife thinner than the offset) stays right

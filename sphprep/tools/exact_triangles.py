@@ -13,7 +13,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from sphprep.runtime.exact_path import _build, _tri, kernel_id, solid_fraction9
+from sphprep.runtime.exact_path import _build, _tri, kernel_id, kernel_tag, solid_fraction9
 from sphprep.runtime.jit import drop_stale_cache, inner
 
 # its compiled functions inline the runtime's: their cache goes stale with the runtime's sources
@@ -59,21 +59,30 @@ def triangle_term(x, a, b, c, h, kernel_id, side):
     return R, s * n0, s * n1, s * n2
 
 
-@numba.njit(cache=True)
-def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_id, inside):
+def solid_fraction(x, tri_ids, n_tri, V, F, h, kernel, inside):
     """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x (length-3 float64) from the triangles
     F[tri_ids[:n_tri]] (faces (M,3) int64 of vertices V (N,3) float64; a superset of those within
-    h is fine) plus the indicator ind = 1 if ``inside`` (x in the solid) else 0.  Points within
-    ~1e-11 h of the surface get the continuous two-sided value (``inside`` is then irrelevant).
+    h is fine) plus the indicator ind = 1 if ``inside`` (x in the solid) else 0; ``kernel`` a name
+    or id.  Points within ~1e-11 h of the surface get the continuous two-sided value (``inside``
+    is then irrelevant).
     """
-    return solid_fraction9(x[0], x[1], x[2], tri_ids, n_tri, V, F, h, kernel_id, inside)
+    return _solid_fraction(x, tri_ids, n_tri, V, F, h, kernel_tag(kernel), inside)
+
+
+@numba.njit(cache=True)
+def _solid_fraction(x, tri_ids, n_tri, V, F, h, kernel, inside):
+    return solid_fraction9(x[0], x[1], x[2], tri_ids, n_tri, V, F, h, kernel, inside)
+
+
+def solid_fraction_batch(points, V, F, h, kernel, inside_flags):
+    """(gamma' (P,), grad gamma' (P,3)) at points (P,3) float64, brute force over all faces (tests,
+    bench), with a bounding-sphere rejection; ``inside_flags`` (P,) bool: the solid indicator of
+    each point; ``kernel`` a name or id."""
+    return _solid_fraction_batch(points, V, F, h, kernel_tag(kernel), inside_flags)
 
 
 @numba.njit(cache=True, parallel=True)
-def solid_fraction_batch(points, V, F, h, kernel_id, inside_flags):
-    """(gamma' (P,), grad gamma' (P,3)) at points (P,3) float64, brute force over all faces (tests,
-    bench), with a bounding-sphere rejection; ``inside_flags`` (P,) bool: the solid indicator of
-    each point; ``kernel_id`` an int (``sphprep.runtime.exact_path.kernel_id``)."""
+def _solid_fraction_batch(points, V, F, h, kernel, inside_flags):
     P = points.shape[0]
     M = F.shape[0]
     cen = np.empty((M, 3))
@@ -101,7 +110,7 @@ def solid_fraction_batch(points, V, F, h, kernel_id, inside_flags):
                 if dx * dx + dy * dy + dz * dz < lim * lim:
                     ids[n] = t
                     n += 1
-            v, g0, g1, g2 = solid_fraction9(x0, x1, x2, ids, n, V, F, h, kernel_id, inside_flags[p])
+            v, g0, g1, g2 = solid_fraction9(x0, x1, x2, ids, n, V, F, h, kernel, inside_flags[p])
             vals[p] = v
             grads[p, 0] = g0
             grads[p, 1] = g1
