@@ -713,7 +713,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                     else:
                         # one sheet that folds back within h (a plate corner): a facet seen from behind that
                         # is not joined to the nearest facet by an active edge
-                        a_near = 0
+                        a_near = np.int64(0)  # (a literal 0 would compile _edge_between once more)
                         for a in range(1, nf):
                             if fac_dist[a] < fac_dist[a_near]:
                                 a_near = a

@@ -283,7 +283,7 @@ def nearest_face(node_lo, node_hi, node_first, node_count, item_lo, item_hi, ord
     if m == 0:
         return face, best2, region, k, qx, qy, qz
     stack[0] = 0
-    sd2[0] = _box_d2(node_lo, node_hi, 0, x0, x1, x2)
+    sd2[0] = _box_d2(node_lo, node_hi, np.int64(0), x0, x1, x2)
     sp = 1
     while sp > 0:
         sp -= 1

@@ -1065,7 +1065,7 @@ def _add_batch(buf, nb, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best
         n_prod += 1
         if n_prod == 7:
             ang += _unwrap(PR, PI, est)
-            PR, PI, est, n_prod = 1.0, 0.0, 0.0, 0
+            PR, PI, est, n_prod = 1.0, 0.0, 0.0, np.int64(0)
         # |height| <= distance: a lower bound, and the triangle is within h (a division only when lower)
         NN = N0 * N0 + N1 * N1 + N2 * N2
         if Y * Y < best * NN:
@@ -1110,17 +1110,18 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kernel, side):
     # those within h go through _core
     even = _EVEN[kid] != 0
     buf = _batch_buffer()
-    nb = 0
-    ni = 0
-    n_redo = 0
-    q_redo = 0
+    # the counters as np.int64: a literal 0 reaching a call would compile its callee once more
+    nb = np.int64(0)
+    ni = np.int64(0)
+    n_redo = np.int64(0)
+    q_redo = np.int64(0)
     tau2 = surface_tol(x0, x1, x2, h) ** 2
     PR = 1.0
     PI = 0.0
     est = 0.0
-    n_prod = 0
+    n_prod = np.int64(0)
     ang = 0.0
-    k = 0
+    k = np.int64(0)
     while True:
         if nb == BATCH or (nb > 0 and q_redo >= n_redo and k >= n_ids and ni == 0):
             for q in range(nb, BATCH):  # unused lanes: a triangle beyond h
@@ -1160,7 +1161,7 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kernel, side):
                 g0 -= wt * buf[_T_N * BATCH + q]
                 g1 -= wt * buf[(_T_N + 1) * BATCH + q]
                 g2 -= wt * buf[(_T_N + 2) * BATCH + q]
-            nb = 0
+            nb = np.int64(0)
             continue
         # the in-ball batch's rejects first, then the list, then the last in-ball batch
         if q_redo < n_redo:
@@ -1176,8 +1177,8 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kernel, side):
         elif ni > 0:
             R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo = _add_batch(
                 buf, ni, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
-            ni = 0
-            q_redo = 0
+            ni = np.int64(0)
+            q_redo = np.int64(0)
             continue
         else:
             break
@@ -1193,8 +1194,8 @@ def triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kernel, side):
             if ni == BALL:
                 R, g0, g1, g2, PR, PI, est, n_prod, ang, best, n_redo = _add_batch(
                     buf, ni, kid, tau2, R, g0, g1, g2, PR, PI, est, n_prod, ang, best)
-                ni = 0
-                q_redo = 0
+                ni = np.int64(0)
+                q_redo = np.int64(0)
             continue
         for r, v in enumerate((u00, u01, u02, u10, u11, u12, u20, u21, u22, 1.0 if ci < cj else 0.0,
                                1.0 if cj < cl else 0.0, 1.0 if cl < ci else 0.0)):
