@@ -1287,8 +1287,8 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
 def solid_fraction9(x0, x1, x2, ids, n_ids, V, F, h, kernel, inside):
     """(gamma', d gamma'/dx, d gamma'/dy, d gamma'/dz) at x = (x0, x1, x2) from the triangles
     F[ids[:n_ids]] (a superset of those within h is fine) plus the indicator ind = 1 if ``inside``
-    (x in the solid) else 0, for the kernel :func:`kernel_tag`.  Points within ~1e-11 h of the surface get the continuous two-sided
-    value (``inside`` is then irrelevant)."""
+    (x in the solid) else 0, for the kernel :func:`kernel_tag`.  Points within ~1e-11 h of the
+    surface get the continuous two-sided value (``inside`` is then irrelevant)."""
     ind = 1.0 if inside else 0.0
     side = -1.0 if inside else 1.0
     R, g0, g1, g2, best = triangle_sum9(x0, x1, x2, ids, n_ids, V, F, h, kernel, side)
