@@ -145,7 +145,13 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
     n = nx * ny * nz
     reach = h + 0.5 * math.sqrt(3.0) * cell
     stack = np.empty(STACK, np.int64)
-    total = count.sum()
+    # the sum and the largest count in one loop: numba's count.max() compiles np.max and two np.take
+    # for it (0.55 s of a cold first Boundary, measured), count.sum() another 0.07 s
+    total = 0
+    most = 0
+    for c in range(count.shape[0]):
+        total += count[c]
+        most = max(most, count[c])
     if total > max_entries:
         return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
     index = np.zeros((n + 31) // 32, np.int64)
@@ -166,7 +172,7 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
     for s in range(order.shape[0]):
         slot_of[order[s]] = s
     slots = np.empty(total, np.int32)
-    tri = np.empty(int(count.max()) if n else 0, np.int64)
+    tri = np.empty(most, np.int64)
     r = -1
     for c in range(n):
         if state[c] < 0:
