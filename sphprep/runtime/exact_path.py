@@ -470,6 +470,8 @@ def _ln2_parts():
 _LOG_SERIES = np.array([2.0 / (2 * k + 3) for k in range(10)])
 _SQRT2 = math.sqrt(2.0)
 _LN2_HI, _LN2_LO = _ln2_parts()
+#: the positive normal doubles, the arguments :func:`_log_reduced` takes
+_NORMAL_MIN, _NORMAL_MAX = float(np.finfo(np.float64).tiny), float(np.finfo(np.float64).max)
 
 
 @inlined_unchecked
@@ -587,7 +589,7 @@ def _log_reduced(x):
 @inner
 def _log(x):
     """log by :func:`_log_reduced`; zero, negative, subnormal, infinite and NaN x go to libm."""
-    if not (2.2250738585072014e-308 <= x <= 1.7976931348623157e308):
+    if not (_NORMAL_MIN <= x <= _NORMAL_MAX):
         return math.log(x)
     return _log_reduced(x)
 
@@ -595,7 +597,7 @@ def _log(x):
 @inlined_unchecked
 def _log_lanes(x):
     """:func:`_log` without calls, for a batch loop to vectorise: NaN where that one calls libm."""
-    ok = 2.2250738585072014e-308 <= x <= 1.7976931348623157e308
+    ok = _NORMAL_MIN <= x <= _NORMAL_MAX
     v = _log_reduced(x if ok else 1.0)
     return v if ok else np.nan
 
