@@ -6,6 +6,7 @@ independent winding number (Van Oosterom-Strackee, computed here), never from th
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 import trimesh
@@ -322,8 +323,6 @@ def test_in_ball_split_matches_reference_on_a_fine_sphere():
 def test_atan2_within_two_ulp_of_libm():
     """The exact path's own atan2 (table + series) against numpy's over magnitudes 1e-30 .. 1e30,
     and the special values (zeros of both signs, infinities, subnormals) within 2 ulp too."""
-    import numba
-
     @numba.njit
     def run(y, x, out):
         for i in range(y.shape[0]):
@@ -364,8 +363,6 @@ def test_batch_form_rounds_as_the_scalar_form(kernel):
     same bits for every triangle, since the two triangles of an edge may take different ones and
     their large terms must cancel: random triangles across the ball, small ones near a corner or an
     edge of it, and points almost on the plane or on an edge's line (where d or l round to tiny)."""
-    import numba
-
     kid = ep.kernel_id(kernel)
 
     @numba.njit
@@ -404,8 +401,6 @@ def test_log_within_one_ulp_of_libm():
     1e-300 .. 1e300, near 1 (the ratios of the odd kernels' Delta asinh: no digits lost there), and
     the special values: the scalar form hands those to libm, the branch-free one gives NaN there
     and the same bits elsewhere."""
-    import numba
-
     @numba.njit
     def run(x, out, fast):
         for i in range(x.shape[0]):
