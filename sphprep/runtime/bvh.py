@@ -53,7 +53,7 @@ from numba import prange
 
 from ..errors import SphprepError
 from .distance import closest_on_triangle9
-from .jit import inlined, inner
+from .jit import fmax, fmin, inlined, inner
 
 STACK = 64
 
@@ -122,7 +122,7 @@ def _build(lo, hi, leaf_size):
     for i in range(n):
         for d in range(3):
             cen[i, d] = 0.5 * (lo[i, d] + hi[i, d])
-    max_nodes = max(1, 2 * n - 1)
+    max_nodes = fmax(1, 2 * n - 1)
     node_first = np.zeros(max_nodes, np.int64)
     node_count = np.zeros(max_nodes, np.int64)
     st_start = np.empty(STACK, np.int64)
@@ -147,12 +147,12 @@ def _build(lo, hi, leaf_size):
             cl0, cl1, cl2 = np.inf, np.inf, np.inf
             ch0, ch1, ch2 = -np.inf, -np.inf, -np.inf
             for i in range(s, e):
-                cl0 = min(cl0, cen[i, 0])
-                ch0 = max(ch0, cen[i, 0])
-                cl1 = min(cl1, cen[i, 1])
-                ch1 = max(ch1, cen[i, 1])
-                cl2 = min(cl2, cen[i, 2])
-                ch2 = max(ch2, cen[i, 2])
+                cl0 = fmin(cl0, cen[i, 0])
+                ch0 = fmax(ch0, cen[i, 0])
+                cl1 = fmin(cl1, cen[i, 1])
+                ch1 = fmax(ch1, cen[i, 1])
+                cl2 = fmin(cl2, cen[i, 2])
+                ch2 = fmax(ch2, cen[i, 2])
             ex0, ex1, ex2 = ch0 - cl0, ch1 - cl1, ch2 - cl2
             axis = 0
             if ex1 > ex0 and ex1 >= ex2:
@@ -185,15 +185,15 @@ def _build(lo, hi, leaf_size):
                 a = np.inf
                 b = -np.inf
                 for i in range(f, f + c):
-                    a = min(a, item_lo[i, d])
-                    b = max(b, item_hi[i, d])
+                    a = fmin(a, item_lo[i, d])
+                    b = fmax(b, item_hi[i, d])
                 node_lo[node, d] = a
                 node_hi[node, d] = b
         else:
             l, r = node + 1, node_first[node]
             for d in range(3):
-                node_lo[node, d] = min(node_lo[l, d], node_lo[r, d])
-                node_hi[node, d] = max(node_hi[l, d], node_hi[r, d])
+                node_lo[node, d] = fmin(node_lo[l, d], node_lo[r, d])
+                node_hi[node, d] = fmax(node_hi[l, d], node_hi[r, d])
     return node_lo, node_hi, node_first, node_count, item_lo, item_hi, order
 
 
@@ -223,9 +223,9 @@ def triangle_boxes(V, F):
 def _box_d2(blo, bhi, i, x0, x1, x2):
     """Squared distance from the point to box i (0 inside). Branch-free (max, not if): box tests
     decide nothing predictable, and mispredicted branches made the bunny's queries 2x slower."""
-    t0 = max(blo[i, 0] - x0, x0 - bhi[i, 0], 0.0)
-    t1 = max(blo[i, 1] - x1, x1 - bhi[i, 1], 0.0)
-    t2 = max(blo[i, 2] - x2, x2 - bhi[i, 2], 0.0)
+    t0 = fmax(fmax(blo[i, 0] - x0, x0 - bhi[i, 0]), 0.0)
+    t1 = fmax(fmax(blo[i, 1] - x1, x1 - bhi[i, 1]), 0.0)
+    t2 = fmax(fmax(blo[i, 2] - x2, x2 - bhi[i, 2]), 0.0)
     return t0 * t0 + t1 * t1 + t2 * t2
 
 

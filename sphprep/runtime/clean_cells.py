@@ -28,7 +28,7 @@ from .distance import _seg9, closest_on_triangle9, cone_features
 from .table_blocks import NO_TABLE, cone_covers, plane
 from .table_blocks import cone_inlined as cone
 from .table_blocks import edge_inlined as edge
-from .jit import inlined, inner
+from .jit import fmax, fmin, inlined, inner
 
 #: cell kinds, in the low two bits of a near cell's code; bit 2 (SEES_ALL): every point of the cell
 #: lies within h of the surface; the feature id is code >> 3
@@ -55,7 +55,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
     near cells' triangle lists (farfield._cell_lists, whose boxes reach h + half a cell diagonal
     from each centre)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    out = np.zeros(max(start.shape[0] - 1, 0), np.int32)
+    out = np.zeros(fmax(start.shape[0] - 1, 0), np.int32)
     # the margin covers the rounding of a particle's cell index and of the distances below
     inner = h + 0.5 * math.sqrt(3.0) * cell
     rho2 = (inner * (1.0 + 1e-7)) ** 2
@@ -79,7 +79,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
             f = F[t]
             d2 = closest_on_triangle9(c0, c1, c2, V[f[0], 0], V[f[0], 1], V[f[0], 2], V[f[1], 0], V[f[1], 1],
                                       V[f[1], 2], V[f[2], 0], V[f[2], 1], V[f[2], 2])[0]
-            nearest2 = min(nearest2, d2)
+            nearest2 = fmin(nearest2, d2)
             p = face_facet[t]
             if d2 >= rho2 or _has(fac, nf, p):
                 continue
@@ -238,7 +238,7 @@ def clean_wedge(facet_normal, facet_offset, edge_facets, edge_points, edge_conve
     ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
     wx, wy, wz = x0 - p0[0], x1 - p0[1], x2 - p0[2]
     L2 = ux * ux + uy * uy + uz * uz
-    tt = min(max((wx * ux + wy * uy + wz * uz) / L2, 0.0), 1.0)
+    tt = fmin(fmax((wx * ux + wy * uy + wz * uz) / L2, 0.0), 1.0)
     ex, ey, ez = wx - tt * ux, wy - tt * uy, wz - tt * uz
     de2 = ex * ex + ey * ey + ez * ez
     # facet a lies on the side of the edge where plane b is behind it (convex) or ahead (concave):
@@ -291,7 +291,7 @@ def clean_wedge(facet_normal, facet_offset, edge_facets, edge_points, edge_conve
         g2 += c * nrm[2]
     if inside:
         value, g0, g1, g2 = 1.0 - value, -g0, -g1, -g2
-    return True, True, value, g0, g1, g2, int(act_a) + int(act_b), int(act_e), 0, inside
+    return True, True, value, g0, g1, g2, np.int64(act_a) + np.int64(act_b), np.int64(act_e), 0, inside
 
 
 @inlined  # one call site (evaluate_block)

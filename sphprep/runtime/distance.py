@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numba
 
-from .jit import inlined, inner
+from .jit import fmax, fmin, inlined, inner
 
 @inner
 def _seg9(px, py, pz, ax, ay, az, bx, by, bz):
@@ -79,7 +79,7 @@ def closest_on_triangle9(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     lac = acx * acx + acy * acy + acz * acz
     bcx, bcy, bcz = cx - bx, cy - by, cz - bz
     lbc = bcx * bcx + bcy * bcy + bcz * bcz
-    lmax = max(lab, max(lac, lbc))
+    lmax = fmax(lab, fmax(lac, lbc))
     apx, apy, apz = px - ax, py - ay, pz - az
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
@@ -195,4 +195,4 @@ def cone_features(vertex_offsets, vertex_position, facet_normal, vertex_facets, 
         if _within_sector(x0, x1, x2, a0, a1, a2, vertex_rays[j], vertex_rays[j0 + k1], nrm, vertex_sector_reflex[j]):
             c_sec[k] = d * d
         else:
-            c_sec[k] = min(c_ray[k], c_ray[k1])
+            c_sec[k] = fmin(c_ray[k], c_ray[k1])

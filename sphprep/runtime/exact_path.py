@@ -81,7 +81,7 @@ from numba.np.arrayobj import populate_array
 
 from sphprep.errors import SphprepError
 
-from .jit import inlined, inlined_unchecked, inner
+from .jit import fmax, fmin, inlined, inlined_unchecked, inner
 
 __all__ = ["KERNEL_IDS", "kernel_id", "kernel_tag", "triangle_sum9", "solid_fraction9"]
 
@@ -393,8 +393,8 @@ def _interval(ell_s, adv, t0, t1, uui, uuj, ri, rj, b2, b, kid, p, need_phi, odd
         # misses the ball: tb = 0 there); [v, w] subtends arg((l^2 + v w) + i l (w - v)) at the
         # foot. Together they subtend at most pi, so one octant estimate of the product holds
         # (taken with |PY|: a product near pi may round to a slightly negative PY)
-        lo = min(max(-tb, t0), t1)
-        hi = max(min(tb, t1), t0)
+        lo = fmin(fmax(-tb, t0), t1)
+        hi = fmax(fmin(tb, t1), t0)
         X1 = l2 + t0 * lo
         Y1 = l * (lo - t0)
         X2 = l2 + hi * t1
@@ -480,7 +480,7 @@ def _atan2_reduced(t, swap, x, y):
     random pairs and the special values, in the tests), in about 8 ns against libm's 21 ns:
     atan(t) = atan(c) + atan((t - c) / (1 + t c)), c the nearest k / 64 (t - c is exact) and five
     terms of the series for the rest (|.| <= 1/128); then the octant."""
-    k = int(t * 64.0 + 0.5)
+    k = np.int64(t * 64.0 + 0.5)
     c = k * (1.0 / 64.0)
     d = (t - c) / (1.0 + t * c)
     z = d * d
@@ -703,7 +703,7 @@ def _frame(u00, u01, u02, u10, u11, u12, u20, u21, u22, lt01, lt12, lt20):
     t0_2, t1_2, ad_2, el_2 = _edge(u20, u21, u22, u00, u01, u02, e20 * i2, e21 * i2, e22 * i2, uu2, uu0, lt20,
                                    n0, n1, n2)
     # distance to the triangle: to its plane when the foot lies inside, else to the nearest edge
-    dist2 = min(_seg2(ad_0, el_0, t0_0, t1_0), _seg2(ad_1, el_1, t0_1, t1_1), _seg2(ad_2, el_2, t0_2, t1_2))
+    dist2 = fmin(fmin(_seg2(ad_0, el_0, t0_0, t1_0), _seg2(ad_1, el_1, t0_1, t1_1)), _seg2(ad_2, el_2, t0_2, t1_2))
     if el_0 >= 0.0 and el_1 >= 0.0 and el_2 >= 0.0:
         dist2 = d * d
     return (n0, n1, n2, uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_1, ad_1, el_1, t0_2,
@@ -788,7 +788,7 @@ def _core(uu0, uu1, uu2, r0, r1, r2, d, umin2, t0_0, t1_0, ad_0, el_0, t0_1, t1_
     d = sgn * ad
     nb = _NB[kid]
     odd = _ODD[kid] != 0
-    umax2 = max(uu0, uu1, uu2)
+    umax2 = fmax(fmax(uu0, uu1), uu2)
     pt = 1 if nb == 2 and ad >= 0.5 else 0
     # outside angles: needed only where some corner lies outside the piece's ball
     need_last = umax2 >= _BR2[kid, nb - 1]
@@ -961,7 +961,7 @@ def _seg2(adv, ell, t0, t1):
 def surface_tol(x0, x1, x2, h):
     """tau in units of h: x within tau of a triangle counts as on the surface (1e-11 h, or the
     rounding of x's own coordinates)."""
-    return 1e-11 + 16.0 * _EPS * max(abs(x0), abs(x1), abs(x2)) / h
+    return 1e-11 + 16.0 * _EPS * fmax(fmax(abs(x0), abs(x1)), abs(x2)) / h
 
 
 @inlined
@@ -1244,7 +1244,7 @@ def _pseudo_normal(x0, x1, x2, ids, n_ids, V, F, h, tau2):
             ex, ey, ez = ux[d] - ux[c], uy[d] - uy[c], uz[d] - uz[c]
             L2 = ex * ex + ey * ey + ez * ez
             s = -(ux[c] * ex + uy[c] * ey + uz[c] * ez) / L2
-            s = min(max(s, 0.0), 1.0)
+            s = fmin(fmax(s, 0.0), 1.0)
             px, py, pz = ux[c] + s * ex, uy[c] + s * ey, uz[c] + s * ez
             q2 = px * px + py * py + pz * pz
             # (edge) x (point - corner) is along +n when x is inside

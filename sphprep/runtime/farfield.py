@@ -19,7 +19,7 @@ import numba
 import numpy as np
 
 from .bvh import STACK, _inside9, ball_items, nearest_face
-from .jit import inlined
+from .jit import fmax, inlined
 
 #: upper bound on the number of grid cells (a byte of state each, plus the near-cell index)
 MAX_CELLS = 1 << 21
@@ -151,7 +151,7 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
     most = 0
     for c in range(count.shape[0]):
         total += count[c]
-        most = max(most, count[c])
+        most = fmax(most, count[c])
     if total > max_entries:
         return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
     index = np.zeros((n + 31) // 32, np.int64)

@@ -4,8 +4,13 @@ import hashlib
 import os
 from pathlib import Path
 
+import operator
+
 import numba
+from numba.core import types
 from numba.core.caching import FunctionCache
+from numba.core.typing import signature
+from numba.extending import lower_builtin, type_callable
 
 #: a function that only compiled code calls: no CPython or C wrapper to build (a 2 to 4 s shorter
 #: first call on a cold cache, measured), and no reference counting (none of them allocates)
@@ -36,6 +41,37 @@ inlined = numba.njit(**_INNER, forceinline=True)
 #: exits. For the exact path's per-triangle frame and edge intervals, which its batch loops
 #: vectorise; a degenerate triangle's NaN is skipped by the callers
 inlined_unchecked = numba.njit(**_INNER, forceinline=True, error_model="numpy")
+
+
+def fmax(a, b):
+    """Python's max(a, b), NaN and all (b if b > a else a). Compiled callers lower it in place:
+    numba's builtin max and min are overloads, compiled once per signature and per caller's
+    compile options (38 small compiles in the runtime, about 1 s of a cold first call)."""
+    return b if b > a else a
+
+
+def fmin(a, b):
+    """Python's min(a, b) (b if b < a else a); compiled in place, as :func:`fmax`."""
+    return b if b < a else a
+
+
+def _in_place(fn, op):
+    @type_callable(fn)
+    def typer(context):
+        def result(a, b):
+            if isinstance(a, types.Number) and isinstance(b, types.Number):
+                return context.unify_types(a, b)
+        return result
+
+    @lower_builtin(fn, types.Number, types.Number)
+    def lower(context, builder, sig, args):
+        ty = sig.return_type
+        x, y = (context.cast(builder, v, t, ty) for v, t in zip(args, sig.args))
+        return builder.select(context.get_function(op, signature(types.boolean, ty, ty))(builder, (y, x)), y, x)
+
+
+_in_place(fmax, operator.gt)
+_in_place(fmin, operator.lt)
 
 
 def _sources_digest() -> str:

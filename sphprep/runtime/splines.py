@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .jit import inner
+from .jit import fmax, fmin, inner
 
 _SIXTH = 1.0 / 6.0  # a multiplication: LLVM keeps x / 6.0 a division (1/6 is not exact in binary)
 
@@ -21,7 +21,7 @@ _SIXTH = 1.0 / 6.0  # a multiplication: LLVM keeps x / 6.0 a division (1/6 is no
 def _weights(x, lo, inv_step, n):
     """Base index and the 4 cubic B-spline weights (and their x-derivatives) on a uniform axis."""
     u = (x - lo) * inv_step
-    i = int(np.floor(u))
+    i = np.int64(np.floor(u))
     if i < 1:
         i = 1
     elif i > n - 3:
@@ -53,7 +53,7 @@ def hermite(values, tangents, lo, inv_step, u):
         return values[0], 0.0
     if x >= n - 1:
         return values[n - 1], 0.0
-    i = int(np.floor(x))
+    i = np.int64(np.floor(x))
     if i > n - 2:
         i = n - 2
     t = x - i
@@ -66,7 +66,7 @@ def hermite(values, tangents, lo, inv_step, u):
     t3 = t2 * t
     v = (2 * t3 - 3 * t2 + 1) * f0 + (t3 - 2 * t2 + t) * g0 + (-2 * t3 + 3 * t2) * f1 + (t3 - t2) * g1
     dv = ((6 * t2 - 6 * t) * (f0 - f1) + (3 * t2 - 4 * t + 1) * g0 + (3 * t2 - 2 * t) * g1) * inv_step
-    return min(max(v, 0.0), 1.0), dv
+    return fmin(fmax(v, 0.0), 1.0), dv
 
 
 @numba.njit(cache=True, _nrt=False, no_cfunc_wrapper=True)

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 
 from .splines import bspline2, bspline3, hermite
-from .jit import inlined, inner
+from .jit import fmax, fmin, inlined, inner
 
 #: the octant {sign(p_k) = s_k} for o = 4 (s_0 < 0) + 2 (s_1 < 0) + (s_2 < 0)
 OCTANT_SIGNS = np.array([[1 - 2 * ((o >> (2 - k)) & 1) for k in range(3)] for o in range(8)], dtype=np.float64)
@@ -52,19 +52,19 @@ def edge(edge_beta, edge_inv_2sin, edge_inv_2cos, edge_slice, edge_generic, edge
     a = (u1 + u2) * isa
     b = (u1 - u2) * icb
     sign_b = -1.0 if b < 0.0 else 1.0
-    ac = min(max(a, -1.0), 1.0)
-    bc = min(abs(b), 1.0)
+    ac = fmin(fmax(a, -1.0), 1.0)
+    bc = fmin(abs(b), 1.0)
     k = edge_slice[e]
     if k < 0:  # generic (beta, a, b) table
         v, _, ga, gb = bspline3(edge_generic, edge_generic_lo, edge_generic_inv_step,
-                                min(max(beta, 0.0), math.pi), ac, bc)
+                                fmin(fmax(beta, 0.0), math.pi), ac, bc)
     else:
         v, ga, gb = bspline2(edge_slices[k], slice_lo[k, 0], slice_inv_step[k, 0],
                              slice_lo[k, 1], slice_inv_step[k, 1], ac, bc)
     if ac != a:
         ga = 0.0
     gb = gb * sign_b if bc == abs(b) else 0.0
-    v = min(max(v, 0.0), 1.0)
+    v = fmin(fmax(v, 0.0), 1.0)
     g1 = (ga * isa + gb * icb) * inv_h
     g2 = (ga * isa - gb * icb) * inv_h
     return v, g1, g2
@@ -106,9 +106,9 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
             m1 = -OCTANT_SIGNS[o, 1]
             m2 = -OCTANT_SIGNS[o, 2]
             q0, q1, q2 = m0 * p0, m1 * p1, m2 * p2
-            c0 = min(max(q0, -1.0), 1.0)
-            c1 = min(max(q1, -1.0), 1.0)
-            c2 = min(max(q2, -1.0), 1.0)
+            c0 = fmin(fmax(q0, -1.0), 1.0)
+            c1 = fmin(fmax(q1, -1.0), 1.0)
+            c2 = fmin(fmax(q2, -1.0), 1.0)
             v, ga, gb, gc = bspline3(octant, octant_lo, octant_inv_step, c0, c1, c2)
             value += sign * v
             if c0 == q0:
@@ -120,9 +120,9 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
     else:
         k = vertex_shape[s]
         rad = shape_radius[k]
-        c0 = min(max(p0, -rad), rad)
-        c1 = min(max(p1, -rad), rad)
-        c2 = min(max(p2, -rad), rad)
+        c0 = fmin(fmax(p0, -rad), rad)
+        c1 = fmin(fmax(p1, -rad), rad)
+        c2 = fmin(fmax(p2, -rad), rad)
         value, ga, gb, gc = bspline3(shapes[k], shape_lo[k], shape_inv_step[k], c0, c1, c2)
         if c0 == p0:
             l0 = ga
@@ -130,7 +130,7 @@ def cone(vertex_rotation, vertex_position, vertex_kind, vertex_octants, octant, 
             l1 = gb
         if c2 == p2:
             l2 = gc
-    value = min(max(value, 0.0), 1.0)
+    value = fmin(fmax(value, 0.0), 1.0)
     # local -> world: rot^T g, and 1/h for the units
     w0 = (rot[0, 0] * l0 + rot[1, 0] * l1 + rot[2, 0] * l2) * inv_h
     w1 = (rot[0, 1] * l0 + rot[1, 1] * l1 + rot[2, 1] * l2) * inv_h
