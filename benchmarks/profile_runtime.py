@@ -39,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import sphprep  # noqa: E402
 from bench_runtime import SHARED, band_points, box_band  # noqa: E402
 from sphprep.prep.scene import prepare_mesh  # noqa: E402
-from sphprep.runtime import algorithm  # noqa: E402
+from sphprep.runtime import algorithm, exact_entry  # noqa: E402
 from sphprep.runtime.boundary import Boundary  # noqa: E402
 
 
@@ -80,10 +80,12 @@ def _qualified_name(mangled: str) -> str:
 
 
 def write_perf_map() -> int:
-    """Write /tmp/perf-PID.map for every compiled function reachable from evaluate_block; their count."""
+    """Write /tmp/perf-PID.map for every compiled function reachable from evaluate_block and from the
+    exact path's C entries; their count."""
     symbols = set()
-    for cres in algorithm.evaluate_block.overloads.values():
-        library = cres.library
+    libraries = [cres.library for cres in algorithm.evaluate_block.overloads.values()]
+    libraries += [entry._library for entry in exact_entry._COMPILED.values()]
+    for library in libraries:
         for fn in library._final_module.functions:  # the linked module: callees included
             if fn.is_declaration:
                 continue

@@ -6,6 +6,9 @@ independent winding number (Van Oosterom-Strackee, computed here), never from th
 """
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numba
 import numpy as np
 import pytest
@@ -493,13 +496,13 @@ def test_boundary_next_to_the_fuzz_plate_corner():
 @pytest.mark.parametrize("kernel", KERNELS)
 def test_boundary_on_a_curved_mesh_for_every_kernel(kernel):
     """Every kernel through the whole runtime on an icosphere (each vertex its own cone: the exact
-    path, with the batches full): the model's kernel tag names the kernel, and gamma matches the
-    reference of that kernel to 1e-12 (another kernel's batch would be off by ~1e-2)."""
+    path, with the batches full): the model names the kernel, and gamma matches the reference of
+    that kernel to 1e-12 (another kernel's exact path would be off by ~1e-2)."""
     mesh = trimesh.creation.icosphere(subdivisions=2)
     h = 0.3
     sc = prepare_mesh(mesh, fluid="outside", h=h, kernel=kernel)
     b = boundary_for(sc)
-    assert b.model.kernel.ndim == 1 + ep.kernel_id(kernel) and b.model.kernel.size == 0
+    assert b.model.kernel == ep.kernel_id(kernel)
     rng = np.random.default_rng(5)
     d = rng.normal(size=(400, 3))
     P = d / np.linalg.norm(d, axis=1)[:, None] * (1.0 + rng.uniform(-h, h, 400))[:, None]
@@ -507,3 +510,28 @@ def test_boundary_on_a_curved_mesh_for_every_kernel(kernel):
     want = Reference(np.asarray(sc.vertices), np.asarray(sc.faces), h, kernel).gamma_solid(P)
     assert np.mean(got.diagnostics["path"] == 2) > 0.9
     assert np.abs(got.gamma_solid - want).max() < TOL
+
+
+def test_the_exact_path_compiles_only_when_a_particle_wants_it():
+    """In a fresh process a box's particles (all served by the tables) leave the exact path's C
+    entry uncompiled; then a sphere's first particles that want it, on two threads, have it
+    compiled mid-call and resume where they stopped: every value as the reference's."""
+    code = """
+import numpy as np, trimesh
+from sphprep.facade import boundary_for
+from sphprep.prep.scene import prepare_mesh
+from sphprep.exact.reference import Reference
+from sphprep.runtime import exact_entry
+box = boundary_for(prepare_mesh(trimesh.creation.box(), fluid="inside", h=0.2), threads=2)
+r = box.evaluate(np.random.default_rng(0).uniform(-0.45, 0.45, (3000, 3)), diagnostics=True)
+print(int(np.sum(r.diagnostics["path"] == 2)), len(exact_entry._COMPILED))
+sc = prepare_mesh(trimesh.creation.icosphere(subdivisions=2), fluid="outside", h=0.3)
+d = np.random.default_rng(5).normal(size=(3000, 3))
+P = d / np.linalg.norm(d, axis=1)[:, None] * np.random.default_rng(6).uniform(0.7, 1.3, (3000, 1))
+r = boundary_for(sc, threads=2).evaluate(P, diagnostics=True)
+want = Reference(np.asarray(sc.vertices), np.asarray(sc.faces), 0.3, "poly6").gamma_solid(P)
+print(int(np.sum(r.diagnostics["path"] == 2)), len(exact_entry._COMPILED), np.abs(r.gamma_solid - want).max())
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[:2] == ["0", "0"]
+    assert int(out[2]) > 1000 and out[3] == "1" and float(out[4]) < TOL

@@ -35,14 +35,16 @@ from .table_blocks import NO_TABLE, cone, edge, plane
 from .bvh import STACK, _box_d2, _inside9, ball_items, nearest_face
 from .distance import closest_on_triangle9, cone_features
 from .farfield import NEAR_FLUID, NEAR_SOLID, cell_of, near_rank
-from .exact_path import solid_fraction9, surface_tol, triangle_sum9
+from .exact_path import surface_tol
+from .exact_entry import call_exact
 from .clean_cells import PLANE, SEES_ALL, WEDGE, clean_cone, clean_plane, clean_wedge
-from .jit import inlined, inner
+from .jit import fmax, fmin, inlined, inner
 
 #: paths, as reported per particle in the diagnostics
 FAR, TABLE, EXACT = 0, 1, 2
-#: returned instead of a path when ``work.tri`` is too small (n_planes then holds the size needed)
-GROW = -1
+#: returned instead of a path when ``work.tri`` is too small (n_planes then holds the size needed),
+#: and when the exact path is wanted but not compiled yet (exact_entry: address 0)
+GROW, NEED_EXACT = -1, -2
 
 #: a feature whose squared distance lies within this relative band of h^2 is "at h": rounding could
 #: count it active in one sum and not in another (the scene's facets and edges against a vertex
@@ -315,7 +317,7 @@ def cone_core(vertex_offsets, vertex_position, facet_normal, vertex_facets, vert
         ra = _root(c_lab, kp)
         rb = _root(c_lab, k)
         if ra != rb:
-            c_lab[max(ra, rb)] = min(ra, rb)
+            c_lab[fmax(ra, rb)] = fmin(ra, rb)
     for k in range(n):
         if c_sec[k] >= h2:
             continue
@@ -452,15 +454,18 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                    edge_inv_2sin, edge_inv_2cos, vertex_sector_reflex, cell_index, cell_start, cell_slots,
                    cell_clean, tri, kept, kept_d2, fac, fac_d, fac_dist, weight, label, edg, edg_a, edg_b, vsel, c_d,
                    c_sec, c_ray, c_w, c_lab, c_link, stack, stack_d2, fac_s1, fac_ds1, edg_s2, edg_gv,
-                   points, rotation, translation, start, stop, chunk, stride, resume, out_gamma, out_grad,
-                   out_path, out_planes, out_edges, out_vertices, out_inside):
+                   points, rotation, translation, start, stop, chunk, stride, resume, exact_address, out_gamma,
+                   out_grad, out_path, out_planes, out_edges, out_vertices, out_inside):
     """The particles of ``points`` (world frame; world = rotation @ body + translation) in the
     chunks of ``chunk`` that begin at start, start + stride, ... (below stop), from ``resume`` on:
     gamma (clamped to [0, 1]) into ``out_gamma``, d gamma/dx into ``out_grad`` if it is (N,3) (not
     (0,3)), and the diagnostics if ``out_path`` is (N,). The model's and the work's arrays are plain
     arguments and reference counting is off (``_nrt=False``), so nothing is unpacked, counted or
-    allocated per particle. Returns -1 when done, or the index of the first particle whose
-    triangles did not fit in ``tri``, so that the caller grows the work arrays and resumes there.
+    allocated per particle. The exact path is the C entry at ``exact_address``
+    (:func:`~sphprep.runtime.exact_entry.entry_address`). Returns -1 when done, the index of the
+    first particle whose triangles did not fit in ``tri`` (the caller grows the work arrays and
+    resumes there), or -2 - the index of the first that wants the exact path while
+    ``exact_address`` is 0 (the caller compiles it and resumes there).
 
     Python calls it directly (:func:`~sphprep.runtime.evaluate.evaluate_into`, one call per
     thread, nogil): a compiled caller in between would optimise and generate its whole call tree
@@ -477,7 +482,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
     # query: it could not succeed, and it cost the step and the plate 1.04 and 1.08 of their time
     some_without_table = vertex_without_table.shape[0] > 0
     for first in range(start, stop, stride):
-        for ip in range(max(first, resume), min(first + chunk, stop)):
+        for ip in range(fmax(first, resume), fmin(first + chunk, stop)):
             # body frame: R^T (x - t)
             y0 = points[ip, 0] - TT[0]
             y1 = points[ip, 1] - TT[1]
@@ -485,6 +490,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
             x0 = RR[0, 0] * y0 + RR[1, 0] * y1 + RR[2, 0] * y2
             x1 = RR[0, 1] * y0 + RR[1, 1] * y1 + RR[2, 1] * y2
             x2 = RR[0, 2] * y0 + RR[1, 2] * y1 + RR[2, 2] * y2
+            r_v, r_g0, r_g1, r_g2, r_nf, r_ne, r_nv, r_ins = 0.0, 0.0, 0.0, 0.0, 0, 0, 0, False
             while True:  # one pass; each outcome sets the r_* results and breaks
                 cell = cell_of(grid_lo, inv_cell, grid_shape, x0, x1, x2)
                 st = outside if cell < 0 else grid_state[cell]
@@ -546,7 +552,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                     last = tri.shape[0] - 1
                     for q in range(cell_start[rank], cell_start[rank + 1]):
                         sl = np.uint64(cell_slots[q])
-                        tri[min(n_cand, last)] = sl  # a slot is its triangle id (model.py)
+                        tri[fmin(n_cand, last)] = sl  # a slot is its triangle id (model.py)
                         n_cand += _box_d2(tri_item_lo, tri_item_hi, sl, x0, x1, x2) < h2
                 else:
                     n_cand = ball_items(tri_node_lo, tri_node_hi, tri_node_first, tri_node_count, tri_item_lo,
@@ -570,14 +576,17 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                                            vtx_item_hi, vtx_order, vertex_position, vertex_reach, vertex_kind, x0, x1,
                                            x2, vsel, stack)
                 skip_closest = False
+                if nv < 0 and exact_address == 0:  # (the caller compiles the exact path, and resumes here)
+                    r_p = NEED_EXACT
+                    break
                 if nv < 0:
                     # the exact path over the box test's candidates, without their closest points (every
                     # particle of a curved mesh comes here): the sum's sign gives the side, and a triangle
                     # beyond h adds exactly 0. Near the surface itself, or with a sum too close to 0 for its
                     # sign to be sure, the particle goes the general way below. No plane test first: on
                     # curved meshes it rules out 2 to 4 % of the candidates, for a dependent load each
-                    R, g0, g1, g2, best_u = triangle_sum9(x0, x1, x2, tri, n_cand, vertices, faces, h, kernel,
-                                                          1.0)
+                    R, g0, g1, g2, best_u = call_exact(exact_address, 0, x0, x1, x2, tri, n_cand, vertices, faces, h,
+                                                       False)
                     tau2 = surface_tol(x0, x1, x2, h) ** 2
                     if best_u >= 1.0:  # no triangle within h: "none kept" below
                         skip_closest = True
@@ -676,7 +685,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                             ux, uy, uz = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
                             L2 = ux * ux + uy * uy + uz * uz
                             tt = ((x0 - p0[0]) * ux + (x1 - p0[1]) * uy + (x2 - p0[2]) * uz) / L2 if L2 > 0 else 0.0
-                            tt = min(max(tt, 0.0), 1.0)
+                            tt = fmin(fmax(tt, 0.0), 1.0)
                             dx, dy, dz = x0 - p0[0] - tt * ux, x1 - p0[1] - tt * uy, x2 - p0[2] - tt * uz
                             de2 = dx * dx + dy * dy + dz * dz
                             if abs(de2 - h2) <= AT_H * h2:
@@ -693,7 +702,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                             ra = _root(label, a)
                             rb = _root(label, b)
                             if ra != rb:
-                                label[max(ra, rb)] = min(ra, rb)
+                                label[fmax(ra, rb)] = fmin(ra, rb)
                         if exact:
                             break
                 if not exact:
@@ -741,7 +750,11 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                     exact = cost > exact_cost * n_kept
 
                 if exact or at_h:
-                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel, inside)
+                    if exact_address == 0:
+                        r_p = NEED_EXACT
+                        break
+                    v, g0, g1, g2, _ = call_exact(exact_address, 1, x0, x1, x2, kept, n_kept, vertices, faces, h,
+                                                  inside)
                     r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
                     break
 
@@ -831,7 +844,11 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                     g2 += v2 - c2
                     n_res += 1
                 if at_h:  # a cone feature at distance h (to rounding), or a cone that is not the surface: integrate
-                    v, g0, g1, g2 = solid_fraction9(x0, x1, x2, kept, n_kept, vertices, faces, h, kernel, inside)
+                    if exact_address == 0:
+                        r_p = NEED_EXACT
+                        break
+                    v, g0, g1, g2, _ = call_exact(exact_address, 1, x0, x1, x2, kept, n_kept, vertices, faces, h,
+                                                  inside)
                     r_v, r_g0, r_g1, r_g2, r_p, r_nf, r_ne, r_nv, r_ins = v, g0, g1, g2, EXACT, nf, ne, 0, inside
                     break
                 if flip:
@@ -842,7 +859,9 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
 
             if r_p == GROW:
                 return ip
-            out_gamma[ip] = min(max(1.0 - r_v, 0.0), 1.0)
+            if r_p == NEED_EXACT:
+                return -2 - ip
+            out_gamma[ip] = fmin(fmax(1.0 - r_v, 0.0), 1.0)
             if want_grad:
                 # grad gamma = -grad gamma', back to the world frame: R g
                 out_grad[ip, 0] = -(RR[0, 0] * r_g0 + RR[0, 1] * r_g1 + RR[0, 2] * r_g2)

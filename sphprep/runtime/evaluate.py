@@ -15,6 +15,8 @@ import numba
 import numpy as np
 
 from .algorithm import CAP, Work, evaluate_block
+from .exact_entry import entry_address
+from .jit import fmax
 from .model import Model
 from .bvh import STACK
 
@@ -33,9 +35,10 @@ def _pool(workers: int) -> ThreadPoolExecutor:
             _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="sphprep")
         return _POOLS[workers]
 
-#: positions of ``vertex_offsets`` in ``tuple(model)`` and of the triangle list in the scratch
+#: positions of ``vertex_offsets`` and ``kernel`` in ``tuple(model)`` and of the triangle list in the scratch
 #: tuple: numba indexes a heterogeneous tuple by a compile-time constant only, which a module global is
-VERTEX_OFFSETS, TRI = Model._fields.index("vertex_offsets"), Work._fields.index("tri")
+VERTEX_OFFSETS, KERNEL = Model._fields.index("vertex_offsets"), Model._fields.index("kernel")
+TRI = Work._fields.index("tri")
 
 
 def work_arrays(max_valence, n_tri=256):
@@ -54,6 +57,15 @@ def work_arrays(max_valence, n_tri=256):
 new_work = numba.njit(cache=True, no_cfunc_wrapper=True)(work_arrays)
 
 
+@numba.njit(cache=True, no_cfunc_wrapper=True)
+def _entry_address(kernel):
+    """:func:`~sphprep.runtime.exact_entry.entry_address` from compiled code (with the GIL, in
+    Python; its own function: object mode in a ``nogil`` one draws a warning)."""
+    with numba.objmode(address="int64"):
+        address = entry_address(kernel)
+    return address
+
+
 @numba.njit(cache=True, nogil=True, no_cfunc_wrapper=True)
 def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
                start=0, stop=-1, chunk=0, stride=0):
@@ -67,19 +79,23 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
     if stop < 0:
         stop = points.shape[0]
     if chunk <= 0:
-        chunk = stride = max(stop - start, 1)
+        chunk = stride = fmax(stop - start, 1)
     max_valence = np.int64(1)  # not literals: one compiled new_work, not two
     offsets = m[VERTEX_OFFSETS]
     for s in range(offsets.shape[0] - 1):
-        max_valence = max(max_valence, offsets[s + 1] - offsets[s])
+        max_valence = fmax(max_valence, offsets[s + 1] - offsets[s])
     w = new_work(max_valence, np.int64(256))
     at = start
+    address = 0
     while True:
-        at = evaluate_block(*m, *w, points, rotation, translation, start, stop, chunk, stride, at, gamma, grad, path,
-                            n_planes, n_edges, n_vertices, inside)
-        if at < 0:
+        at = evaluate_block(*m, *w, points, rotation, translation, start, stop, chunk, stride, at, address, gamma,
+                            grad, path, n_planes, n_edges, n_vertices, inside)
+        if at == -1:
             return
-        w = new_work(max_valence, 2 * w[TRI].shape[0])  # a particle with more triangles near it: resume there
+        if at >= 0:  # a particle with more triangles near it: resume there
+            w = new_work(max_valence, 2 * w[TRI].shape[0])
+        else:  # one that wants the exact path: compiled (or loaded) once per process
+            address, at = _entry_address(m[KERNEL]), -2 - at
 
 
 def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_edges, n_vertices, inside,
@@ -105,11 +121,16 @@ def evaluate_into(m, points, rotation, translation, gamma, grad, path, n_planes,
     def run(k):
         w = work_arrays(max_valence, 256)
         at = 0
-        while at >= 0:
-            at = evaluate_block(*m, *w, points, rotation, translation, k * step, n, step, workers * step, at, gamma,
-                                grad, path, n_planes, n_edges, n_vertices, inside)
+        address = entry_address(m[KERNEL], compile=False)
+        while True:
+            at = evaluate_block(*m, *w, points, rotation, translation, k * step, n, step, workers * step, at, address,
+                                gamma, grad, path, n_planes, n_edges, n_vertices, inside)
+            if at == -1:
+                return
             if at >= 0:  # as in gamma_into
                 w = work_arrays(max_valence, 2 * w[TRI].shape[0])
+            else:
+                address, at = entry_address(m[KERNEL]), -2 - at
 
     if workers == 1:
         run(0)

@@ -18,7 +18,7 @@ from ..errors import SphprepError
 from ..scene_file import OCTANT_SOLID_KIND, PLANAR_TOL, facet_deviation, orthogonal_octants
 from .table_blocks import NO_TABLE, OCTANT, SHAPE
 from .bvh import BVH, build_bvh, triangle_boxes
-from .exact_path import KERNEL_IDS, kernel_tag
+from .exact_path import KERNEL_IDS
 from .clean_cells import clean_cells
 from .farfield import FAR_FLUID, FAR_SOLID, far_field
 
@@ -48,7 +48,7 @@ EXACT_COST = 30.0
 
 class Model(NamedTuple):
     h: float
-    kernel: np.ndarray  # the kernel as a type (exact_path.kernel_tag): an empty array of 1 + id dimensions
+    kernel: int  # exact_path.KERNEL_IDS: which C entry of the exact path (exact_entry.entry_address)
     exact_cost: float
     # triangles
     vertices: np.ndarray
@@ -293,7 +293,7 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
     clean = clean_cells(*grid[:4], grid[5], grid[6], tri.order, V, F, face_facet, facet_exact, facet_edge_offsets,
                         facet_edges, ef, edge_points, vpos, offs, vfac, vedges, kind, h)
     return Model(
-        h, kernel_tag(kernel), EXACT_COST,
+        h, KERNEL_IDS[kernel], EXACT_COST,
         V, F, face_facet, face_normal, edge_pn, vertex_pn, vertex_without_table,
         *tri,
         fn, foff, facet_exact, facet_edge_offsets, facet_edges,
