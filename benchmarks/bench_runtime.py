@@ -214,27 +214,37 @@ print(max(seen) - base - io, len(seen), dt)
 
 
 def compile_section(quick, threads):
+    # a box, whose particles the tables serve (the exact path stays uncompiled), and the bunny,
+    # whose near particles all take the exact path (compiled on their first call)
     code = """
-import time, numpy as np, trimesh
-t0 = time.perf_counter()
+import sys, time, numpy as np, trimesh
 import sphprep
 from sphprep.prep.scene import prepare_mesh
 from sphprep.runtime.boundary import Boundary
-sc = prepare_mesh(trimesh.creation.box(), fluid="inside", h=0.2)
-tabs = sphprep.default_tables("poly6", h=0.2)
+if sys.argv[1] == "box":
+    h, mesh, fluid = 0.2, trimesh.creation.box(), "inside"
+    points = np.random.default_rng(0).uniform(-0.5, 0.5, (100, 3))
+else:
+    mesh = trimesh.load(sys.argv[1])
+    h, fluid = float(mesh.edges_unique_length.mean()), "outside"
+    points = mesh.vertices[:100] + 0.3 * h
+sc = prepare_mesh(mesh, fluid=fluid, h=h)
+tabs = sphprep.default_tables("poly6", h=h)
 tb = time.perf_counter()
 b = Boundary(sc, tabs)
 t1 = time.perf_counter()
-b.evaluate(np.random.default_rng(0).uniform(-0.5, 0.5, (100, 3)), diagnostics=True)
+b.evaluate(points, diagnostics=True)
 print(t1 - tb, time.perf_counter() - t1)
 """
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        runs = [[float(v) for v in subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                                                   text=True, check=True).stdout.split()[-2:]] for _ in range(2)]
-    # the build compiles the index and far-field code, the first evaluate() call the per-particle code
-    report("compile", "first evaluate() call", fresh_cache_s=runs[0][1], cached_s=runs[1][1],
-           build_fresh_cache_s=runs[0][0], build_cached_s=runs[1][0])
+    cases = [("box", "box")] + ([("bunny", str(SHARED / "bunny.off"))] if (SHARED / "bunny.off").is_file() else [])
+    for name, arg in cases:
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+            runs = [[float(v) for v in subprocess.run([sys.executable, "-c", code, arg], env=env, capture_output=True,
+                                                       text=True, check=True).stdout.split()[-2:]] for _ in range(2)]
+        # the build compiles the index and far-field code, the first evaluate() call the per-particle code
+        report("compile", f"{name}: first evaluate() call", fresh_cache_s=runs[0][1], cached_s=runs[1][1],
+               build_fresh_cache_s=runs[0][0], build_cached_s=runs[1][0], first_use_fresh_cache_s=sum(runs[0]))
 
 
 def tank_section(quick, threads):
