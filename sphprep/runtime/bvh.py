@@ -49,7 +49,6 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from numba import prange
 
 from ..errors import SphprepError
 from .distance import closest_on_triangle9
