@@ -179,3 +179,18 @@ def test_unknown_kernel_hint_is_a_valid_command(tmp_path):
     (tmp_path / "t.h5").unlink()
     res = CliRunner().invoke(main, hint.split()[1:])
     assert res.exit_code == 0, res.output
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["eval", "--nope"], "No such option '--nope'"),
+    (["mesh"], "Missing argument 'IN'"),
+    (["tables", "--h", "abc"], "'abc' is not a valid float"),
+    (["nosuch"], "No such command 'nosuch'"),
+])
+def test_usage_errors_take_one_line_that_names_the_help(args, needle):
+    """click's own usage errors (three lines of usage, hint and error by default) are one line too."""
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2, (res.output, res.exception)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sphprep: error: ") and needle in lines[0], res.stderr
+    assert "--help" in lines[0] and "Traceback" not in res.output

@@ -104,6 +104,10 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 60:.1f} min" if seconds >= 90 else f"{seconds:.0f} s"
 
 
+#: click 8.2 and later raise this usage error for a group called without a command
+_NO_ARGS_IS_HELP = getattr(click.exceptions, "NoArgsIsHelpError", ())
+
+
 class SphprepGroup(click.Group):
     """Loads subcommands lazily (fast start-up) and converts refusals into one-line errors."""
 
@@ -119,6 +123,25 @@ class SphprepGroup(click.Group):
         if mod is None:
             return None
         return importlib.import_module(f"{__name__}.{mod}").command
+
+    def main(self, args=None, prog_name=None, **extra):
+        """click's main, with its usage errors (a missing argument, an unknown option, a value of the
+        wrong type) on one line as well, saying where the help is; exit status 2, as click's."""
+        extra.pop("standalone_mode", None)
+        try:
+            code = super().main(args, prog_name, standalone_mode=False, **extra)
+        except _NO_ARGS_IS_HELP as exc:  # bare ``sphprep``: the help, as click shows it
+            exc.show()
+            sys.exit(exc.exit_code)
+        except click.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "sphprep"
+            fail(f"{exc.format_message()} (see '{where} --help')")
+        except click.ClickException as exc:
+            fail(exc.format_message())
+        except click.Abort:
+            click.echo("sphprep: aborted", err=True)
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
 
     def invoke(self, ctx):
         try:
