@@ -483,7 +483,7 @@ def test_near_cell_lists_give_the_bvh_answer(name):
 def test_the_corner_test_before_the_vertex_query_gives_the_querys_answer(name):
     """Before the vertex BVH query, the runtime looks among the candidate triangles' corners for a
     vertex without a table whose reach holds x (then the query's answer is -1, the exact path).
-    Without that test (an empty map of mesh vertices to shared ones without a table) the answers
+    Without that test (an empty table of corner records) the answers
     are bitwise the same:
     on a curved mesh (every vertex without a table) and on a scene where some vertices have the
     octant table and one, an apex, has none."""
@@ -507,15 +507,16 @@ def test_the_corner_test_before_the_vertex_query_gives_the_querys_answer(name):
     b = Boundary(sc, sphprep.default_tables("poly6", h=h), threads=1)
     kinds = b.model.vertex_kind
     assert (kinds == NO_TABLE).any() and ((kinds != NO_TABLE).any() or name == "torus")
-    # the map holds exactly the shared vertices without a table
-    ids = np.arange(len(kinds))
-    np.testing.assert_array_equal(b.model.vertex_without_table[sc.vertex_index], np.where(kinds == NO_TABLE, ids, -1))
-    assert np.count_nonzero(b.model.vertex_without_table >= 0) == np.count_nonzero(kinds == NO_TABLE)
+    # the records hold exactly the shared vertices without a table
+    rec = b.model.corner_reach[sc.vertex_index]
+    np.testing.assert_array_equal(rec[:, 3], np.where(kinds == NO_TABLE, b.model.vertex_reach ** 2, -1.0))
+    np.testing.assert_array_equal(rec[kinds == NO_TABLE, :3], sc.vertex_position[kinds == NO_TABLE])
+    assert np.count_nonzero(b.model.corner_reach[:, 3] >= 0) == np.count_nonzero(kinds == NO_TABLE)
     state = b.__getstate__()
     # clean cells off on both sides: near the box's corners they answer before the vertex query
     state["model"] = state["model"]._replace(cell_clean=np.zeros(0, np.int32))
     b.__setstate__(state)
-    state["model"] = state["model"]._replace(vertex_without_table=np.zeros(0, np.int64))
+    state["model"] = state["model"]._replace(corner_reach=np.zeros((0, 4)))
     query_only = Boundary.__new__(Boundary)
     query_only.__setstate__(state)
     near_vertices = sc.vertex_position[RNG.integers(0, len(sc.vertex_position), 1000)]

@@ -421,28 +421,28 @@ def vertices_in_reach(node_lo, node_hi, node_first, node_count, item_lo, item_hi
 
 
 @inlined
-def _corner_without_table_in_reach(tri, n_cand, faces, vertex_without_table, vertex_position, vertex_reach, x0, x1,
-                                   x2):
+def _corner_without_table_in_reach(tri, n_cand, faces, corner_reach, x0, x1, x2):
     """A corner of the candidate triangles tri[:n_cand] is a shared vertex without a table whose
     reach holds x (then :func:`vertices_in_reach` answers -1, whatever else is near). On curved
     meshes, where no vertex has a table, nearly every particle finds one among its first
-    candidates' corners: without the BVH traversal spot at h = 1 edge takes 0.89 to 0.91 of its time."""
+    candidates' corners: without the BVH traversal spot at h = 1 edge takes 0.89 to 0.91 of its time.
+    One record per mesh vertex (position and reach squared, -1 with a table): a corner costs two
+    dependent loads, not four."""
     for i in range(n_cand):
         t = tri[i]
         for c in range(3):
-            s = vertex_without_table[faces[t, c]]
-            if s >= 0:
-                dx = x0 - vertex_position[s, 0]
-                dy = x1 - vertex_position[s, 1]
-                dz = x2 - vertex_position[s, 2]
-                if dx * dx + dy * dy + dz * dz < vertex_reach[s] ** 2:
-                    return True
+            v = faces[t, c]
+            dx = x0 - corner_reach[v, 0]
+            dy = x1 - corner_reach[v, 1]
+            dz = x2 - corner_reach[v, 2]
+            if dx * dx + dy * dy + dz * dz < corner_reach[v, 3]:
+                return True
     return False
 
 
 @numba.njit(cache=True, nogil=True, _nrt=False, no_cfunc_wrapper=True)
 def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_normal, edge_pseudonormal,
-                   vertex_pseudonormal, vertex_without_table, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count,
+                   vertex_pseudonormal, corner_reach, tri_node_lo, tri_node_hi, tri_node_first, tri_node_count,
                    tri_item_lo, tri_item_hi, tri_order, facet_normal, facet_offset, facet_exact, facet_edge_offsets,
                    facet_edges, edge_facets, edge_points, edge_convex, edge_beta, edge_slice, vertex_position,
                    vertex_offsets, vertex_facets, vertex_edges, vertex_rays, vertex_sector_angle, vertex_reach,
@@ -480,7 +480,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
     inv_cell = 1.0 / grid_cell
     # a scene whose vertices all have tables (an empty map) skips the corner test before the vertex
     # query: it could not succeed, and it cost the step and the plate 1.04 and 1.08 of their time
-    some_without_table = vertex_without_table.shape[0] > 0
+    some_without_table = corner_reach.shape[0] > 0
     for first in range(start, stop, stride):
         for ip in range(fmax(first, resume), fmin(first + chunk, stop)):
             # body frame: R^T (x - t)
@@ -569,7 +569,7 @@ def evaluate_block(h, kernel, exact_cost, vertices, faces, face_facet, face_norm
                 at_h = False
                 # the vertex whose residual reaches x; one without a table, or two, send x to the exact path
                 if some_without_table and _corner_without_table_in_reach(
-                        tri, n_cand, faces, vertex_without_table, vertex_position, vertex_reach, x0, x1, x2):
+                        tri, n_cand, faces, corner_reach, x0, x1, x2):
                     nv = np.int64(-1)  # what the query below would answer, without its traversal
                 else:
                     nv = vertices_in_reach(vtx_node_lo, vtx_node_hi, vtx_node_first, vtx_node_count, vtx_item_lo,

@@ -57,9 +57,10 @@ class Model(NamedTuple):
     face_normal: np.ndarray
     edge_pseudonormal: np.ndarray
     vertex_pseudonormal: np.ndarray
-    # per mesh vertex: its shared-vertex id when that vertex has no table, else -1; empty when every
-    # shared vertex has a table (algorithm._corner_without_table_in_reach)
-    vertex_without_table: np.ndarray
+    # per mesh vertex (V,4): the position and squared reach of its shared vertex when that has no
+    # table, else reach^2 = -1; empty when every shared vertex has a table
+    # (algorithm._corner_without_table_in_reach)
+    corner_reach: np.ndarray
     tri_node_lo: np.ndarray
     tri_node_hi: np.ndarray
     tri_node_first: np.ndarray
@@ -284,8 +285,9 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
     tri = tri._replace(order=np.arange(len(perm), dtype=np.int64))
     vertex_pn = _f8(scene.vertex_pseudonormal, (-1, 3))
     untabled = np.flatnonzero(kind == NO_TABLE)
-    vertex_without_table = np.full(len(V) if len(untabled) else 0, -1, np.int64)
-    vertex_without_table[_i8(scene.vertex_index)[untabled]] = untabled
+    corner_reach = np.zeros((len(V) if len(untabled) else 0, 4))
+    corner_reach[:, 3] = -1.0
+    corner_reach[_i8(scene.vertex_index)[untabled]] = np.column_stack([vpos[untabled], reach[untabled] ** 2])
     grid = far_field(tri, V, F, face_normal, edge_pn, vertex_pn, h)
     outside = FAR_SOLID if float(scene.signed_volume) < 0.0 else FAR_FLUID  # a container's solid is unbounded
     edge_points = _f8(scene.edge_points, (-1, 2, 3))
@@ -294,7 +296,7 @@ def build_model(scene: Any, tables: Any, max_table_error: float = MAX_TABLE_ERRO
                         facet_edges, ef, edge_points, vpos, offs, vfac, vedges, kind, h)
     return Model(
         h, KERNEL_IDS[kernel], EXACT_COST,
-        V, F, face_facet, face_normal, edge_pn, vertex_pn, vertex_without_table,
+        V, F, face_facet, face_normal, edge_pn, vertex_pn, corner_reach,
         *tri,
         fn, foff, facet_exact, facet_edge_offsets, facet_edges,
         ef, edge_points, np.ascontiguousarray(scene.edge_convex, dtype=np.bool_),
