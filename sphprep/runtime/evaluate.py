@@ -74,7 +74,9 @@ def gamma_into(m, points, rotation, translation, gamma, grad, path, n_planes, n_
     start + 2 stride, ... (below stop): a thread's share of an interleaved split.
 
     Callable from a solver's own ``@njit`` code: it owns its scratch arrays and grows them when a
-    particle has more triangles near it than they hold. Outputs as :func:`evaluate_into`.
+    particle has more triangles near it than they hold, and the first particle that wants the
+    exact path has its C entry compiled (or loaded from numba's cache) in Python, once per process.
+    Outputs as :func:`evaluate_into`.
     """
     if stop < 0:
         stop = points.shape[0]
