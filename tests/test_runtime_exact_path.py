@@ -535,3 +535,23 @@ print(int(np.sum(r.diagnostics["path"] == 2)), len(exact_entry._COMPILED), np.ab
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out[:2] == ["0", "0"]
     assert int(out[2]) > 1000 and out[3] == "1" and float(out[4]) < TOL
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_an_exception_in_the_exact_entry_leaves_nan_not_stale_memory():
+    """numba's C wrapper swallows an exception inside a cfunc (and prints it): call_exact's results
+    are then NaN, whatever the stack held (an entry that raises before writing anything)."""
+    from sphprep.runtime.exact_entry import SIGNATURE, call_exact, entry_address
+
+    def failing(mode, x0, x1, x2, ids_p, n, v_p, nv, f_p, nf, h, inside, out_p):
+        x0 / (x1 * 0.0)  # ZeroDivisionError (numba's Python error model)
+
+    entry = numba.cfunc(SIGNATURE)(failing)
+
+    @numba.njit
+    def call(address, V, F, ids):
+        return call_exact(address, 1, 0.5, 0.0, 0.0, ids, 1, V, F, 1.0, False)
+
+    V, F = np.eye(3), np.array([[0, 1, 2]], np.int64)
+    assert np.isnan(call(entry.address, V, F, np.zeros(1, np.int64))).all()
+    assert np.isfinite(call(entry_address(0), V, F, np.zeros(1, np.int64))[:4]).all()

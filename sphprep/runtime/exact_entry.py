@@ -96,7 +96,8 @@ def call_exact(typingctx, address, mode, x0, x1, x2, ids, n, V, F, h, inside):
     """The entry at ``address`` (:func:`entry_address`) on the triangles F[ids[:n]] of the
     vertices V: (R, g0, g1, g2, min dist^2 / h^2) of triangle_sum9 for mode 0, (gamma', g0, g1,
     g2, 0) of solid_fraction9 for mode 1. ``ids``, V and F are C-contiguous int64, float64 (n,3)
-    and int64 (n,3) arrays."""
+    and int64 (n,3) arrays. An exception inside the entry (numba prints it as "Exception ignored")
+    leaves all five NaN, so the particle's gamma is NaN, never stale memory."""
     result = types.UniTuple(types.float64, 5)
 
     def codegen(context, builder, signature, args):
@@ -108,6 +109,8 @@ def call_exact(typingctx, address, mode, x0, x1, x2, ids, n, V, F, h, inside):
 
         f8, i8 = types.float64, types.int64
         out = cgutils.alloca_once(builder, context.get_value_type(f8), size=5)
+        for k in range(5):  # NaN unless the entry writes them: numba's C wrapper swallows an exception
+            builder.store(context.get_constant(f8, float("nan")), builder.gep(out, [cgutils.int32_t(k)]))
         c_function = context.get_value_type(types.ExternalFunctionPointer(SIGNATURE, None))
         entry = builder.inttoptr(scalar(0, i8), c_function)
         builder.call(entry, [
