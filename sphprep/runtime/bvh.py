@@ -116,14 +116,19 @@ def _select(order, cen, axis, lo, hi, kth):
 @numba.njit(cache=True, no_cfunc_wrapper=True)
 def _build(lo, hi, leaf_size):
     n = lo.shape[0]
-    order = np.arange(n)
+    # np.empty and loops, not np.arange and np.zeros: each of those compiles an overload (with an
+    # np.empty of its own) on a cold cache
+    order = np.empty(n, np.int64)
     cen = np.empty((n, 3))
     for i in range(n):
+        order[i] = i
         for d in range(3):
             cen[i, d] = 0.5 * (lo[i, d] + hi[i, d])
     max_nodes = fmax(1, 2 * n - 1)
-    node_first = np.zeros(max_nodes, np.int64)
-    node_count = np.zeros(max_nodes, np.int64)
+    node_first = np.empty(max_nodes, np.int64)
+    node_count = np.empty(max_nodes, np.int64)
+    for i in range(max_nodes):
+        node_first[i] = node_count[i] = 0
     st_start = np.empty(STACK, np.int64)
     st_end = np.empty(STACK, np.int64)
     st_parent = np.empty(STACK, np.int64)  # parent whose right child this is, -1 for left/root

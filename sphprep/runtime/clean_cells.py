@@ -55,7 +55,9 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
     near cells' triangle lists (farfield._cell_lists, whose boxes reach h + half a cell diagonal
     from each centre)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    out = np.zeros(fmax(start.shape[0] - 1, 0), np.int32)
+    out = np.empty(fmax(start.shape[0] - 1, 0), np.int32)  # (np.empty and a loop: see bvh._build)
+    for q in range(out.shape[0]):
+        out[q] = 0
     # the margin covers the rounding of a particle's cell index and of the distances below
     inner = h + 0.5 * math.sqrt(3.0) * cell
     rho2 = (inner * (1.0 + 1e-7)) ** 2
@@ -72,7 +74,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
         j = (c // nz) % ny
         i = c // (ny * nz)
         c0, c1, c2 = lo[0] + (i + 0.5) * cell, lo[1] + (j + 0.5) * cell, lo[2] + (k + 0.5) * cell
-        nf = 0
+        nf = np.int64(0)  # not a literal 0: _has would compile once more for it
         nearest2 = np.inf
         for q in range(start[r], start[r + 1]):
             t = order[slots[q]]
@@ -92,7 +94,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
             continue
         sees = SEES_ALL if math.sqrt(nearest2) + (inner - h) < h * (1.0 - 1e-7) else 0
         # a shared edge within D borders two facets with triangles within D: it is in their lists
-        ne = 0
+        ne = np.int64(0)
         for a in range(nf):
             for q in range(facet_edge_offsets[fac[a]], facet_edge_offsets[fac[a] + 1]):
                 e = facet_edges[q]
@@ -113,7 +115,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
                 out[r] = fac[0] * 8 + sees + PLANE
             continue
         e = edg[0]
-        if ne == 1 and nf == 2 and _has(fac, 2, edge_facets[e, 0]) and _has(fac, 2, edge_facets[e, 1]):
+        if ne == 1 and nf == 2 and _has(fac, np.int64(2), edge_facets[e, 0]) and _has(fac, np.int64(2), edge_facets[e, 1]):
             p0, p1 = edge_points[e, 0], edge_points[e, 1]
             if ((c0 - p0[0]) ** 2 + (c1 - p0[1]) ** 2 + (c2 - p0[2]) ** 2 >= rho2
                     and (c0 - p1[0]) ** 2 + (c1 - p1[1]) ** 2 + (c2 - p1[2]) ** 2 >= rho2):

@@ -51,7 +51,9 @@ def _near_counts(node_lo, node_hi, node_first, node_count, item_lo, item_hi, ord
     """Per cell, how many triangle boxes come within h + half a cell diagonal of its centre (near
     cells: > 0; the counts size the near cells' lists)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
-    count = np.zeros(nx * ny * nz, np.int64)
+    count = np.empty(nx * ny * nz, np.int64)  # (np.empty and loops: see bvh._build)
+    for c in range(count.shape[0]):
+        count[c] = 0
     reach = h + 0.5 * math.sqrt(3.0) * cell
     none = np.empty(0, np.int64)
     stack = np.empty(STACK, np.int64)
@@ -73,7 +75,9 @@ def _label_far(near, shape, lo, cell, node_lo, node_hi, node_first, node_count, 
     cell the side of its centre (or NEAR when the cell is too coarse for that to help)."""
     nx, ny, nz = shape[0], shape[1], shape[2]
     n = nx * ny * nz
-    state = np.full(n, NEAR, np.int8)
+    state = np.empty(n, np.int8)
+    for c in range(n):
+        state[c] = NEAR
     seen = near.copy()
     queue = np.empty(n, np.int64)
     stack = np.empty(STACK, np.int64)
@@ -153,8 +157,8 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
         total += count[c]
         most = fmax(most, count[c])
     if total > max_entries:
-        return np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
-    index = np.zeros((n + 31) // 32, np.int64)
+        return np.empty(0, np.int64), np.empty(0, np.int32), np.empty(0, np.int32)
+    index = np.empty((n + 31) // 32, np.int64)  # every entry written below
     rank = 0
     for c in range(n):
         if c % 32 == 0:
@@ -162,7 +166,8 @@ def _cell_lists(node_lo, node_hi, node_first, node_count, item_lo, item_hi, orde
         if state[c] < 0:
             index[c // 32] |= 1 << (c % 32)
             rank += 1
-    start = np.zeros(rank + 1, np.int32)
+    start = np.empty(rank + 1, np.int32)
+    start[0] = 0
     r = 0
     for c in range(n):
         if state[c] < 0:
