@@ -115,7 +115,7 @@ def classify_cells(lo, cell, shape, state, start, slots, order, V, F, face_facet
                 out[r] = fac[0] * 8 + sees + PLANE
             continue
         e = edg[0]
-        if ne == 1 and nf == 2 and _has(fac, np.int64(2), edge_facets[e, 0]) and _has(fac, np.int64(2), edge_facets[e, 1]):
+        if ne == 1 and nf == 2 and _has(fac, nf, edge_facets[e, 0]) and _has(fac, nf, edge_facets[e, 1]):
             p0, p1 = edge_points[e, 0], edge_points[e, 1]
             if ((c0 - p0[0]) ** 2 + (c1 - p0[1]) ** 2 + (c2 - p0[2]) ** 2 >= rho2
                     and (c0 - p1[0]) ** 2 + (c1 - p1[1]) ** 2 + (c2 - p1[2]) ** 2 >= rho2):

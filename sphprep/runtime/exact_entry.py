@@ -50,7 +50,7 @@ def _view(ndim):
 _vector_at, _rows_at = _view(1), _view(2)
 
 
-@numba.njit(inline="always")  # numba's own inlining: no library of its own, linked and optimised once more
+@numba.njit(inline="always")  # numba's IR inlining into the one-line entries below: no library of its own
 def _entry(kernel, mode, x0, x1, x2, ids_p, n, v_p, nv, f_p, nf, h, inside, out_p):
     ids, V, F, out = _vector_at(ids_p, n), _rows_at(v_p, nv), _rows_at(f_p, nf), _vector_at(out_p, 5)
     if mode == 0:

@@ -120,8 +120,8 @@ def kernel_tag(name) -> np.ndarray:
     :func:`triangle_sum9` and :func:`solid_fraction9` take for the kernel. numba compiles a caller
     once for each array type and prunes the branches on ``.ndim`` before it types them, so a
     process compiles the interval batch of its own kernel only (each other kernel's vectorised
-    copy cost about 1 s of a cold first call, measured), while the tag still travels as a plain
-    array inside the runtime model (a solver's own ``@njit`` loop gets the same)."""
+    copy cost about 1 s of a cold first call, measured). The runtime's C entries
+    (``exact_entry``) hold one tag each; the model itself carries the kernel id."""
     return _KERNEL_TAGS[kernel_id(name)]
 
 

@@ -1,10 +1,10 @@
 """The compile options shared by the runtime's compiled functions: plain inner calls, inlined pieces
-(with or without numba's division checks), and the freshness of their disk cache."""
+(with or without numba's division checks), max and min lowered in place (``fmax``, ``fmin``), and
+the freshness of their disk cache."""
 import hashlib
+import operator
 import os
 from pathlib import Path
-
-import operator
 
 import numba
 from numba.core import types
